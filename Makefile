@@ -1,0 +1,36 @@
+# Two commands set up and run everything on a fresh machine:
+#   make train   -- a short default training run (creates .venv on first use)
+#   make test    -- the test suite (creates .venv on first use)
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+# The CPU wheel; pip takes it from the local wheel cache where there is one.
+TORCH_SPEC ?= torch==2.13.0
+
+.PHONY: venv train test lint bench clean
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	# Install a CPU torch only where no torch is present: a CUDA torch already
+	# installed (e.g. on a GPU box) is kept, and pip never pulls the multi-GB CUDA wheel.
+	$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q $(TORCH_SPEC)
+	$(PY) -m pip install -q -e ".[dev,launchers,figures]"
+	touch $(STAMP)
+
+train: $(STAMP)
+	$(PY) -m egac.train +algo=egac $(ARGS)
+
+test: $(STAMP)
+	$(PY) -m pytest $(ARGS)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check egac tests benchmarks
+
+bench: $(STAMP)
+	$(PY) benchmarks/bench_sim.py
+
+clean:
+	rm -rf $(VENV) build dist *.egg-info

@@ -1,0 +1,168 @@
+"""Configuration dataclasses of the simulator.
+
+These are the schema under the Hydra groups ``env``, ``target`` and ``disturbance``
+(registered in :mod:`egac.config`); they are plain dataclasses, so the simulator can be
+built without Hydra too. Every field carries a one-line docstring; ``validate()`` raises a
+``ValueError`` naming the key for an out-of-range value.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+def _check(cond: bool, key: str, msg: str) -> None:
+    if not cond:
+        raise ValueError(f"{key}: {msg}")
+
+
+@dataclass
+class DynamicsConfig:
+    """Lagrangian 3-joint arm (README "Dynamics"); the paper gives no inertial values."""
+
+    m2: float = 0.35
+    """Mass of link 2 with the joint-3 drive [kg], a point mass at r2."""
+    r2: float = 0.10
+    """Distance of link 2's centroid from joint 2 [m] (link length l2 = 0.2)."""
+    m3: float = 0.25
+    """Mass of link 3 with the wrist (joints 4-5) and tool [kg], a point mass at r3."""
+    r3: float = 0.10
+    """Distance of link 3's centroid from joint 3 [m] (link length l3 = 0.15)."""
+    i1: float = 2.0e-3
+    """Inertia of the joint-1 turntable about Z0 [kg m²]."""
+    gravity: float = 9.81
+    """Gravity along −Z0 [m/s²]."""
+    damping: float = 0.0
+    """Viscous joint friction [N m s/rad] (0: passive arm conserves energy)."""
+
+    def validate(self, prefix: str = "env.dynamics") -> None:
+        for k in ("m2", "m3", "r2", "r3", "i1"):
+            _check(getattr(self, k) > 0, f"{prefix}.{k}", f"must be > 0, got {getattr(self, k)}")
+        _check(self.gravity >= 0, f"{prefix}.gravity", f"must be >= 0, got {self.gravity}")
+        _check(self.damping >= 0, f"{prefix}.damping", f"must be >= 0, got {self.damping}")
+
+
+@dataclass
+class ServoConfig:
+    """Computed-torque PD joint servo toward the IK joint targets (Fig. 6 'ARA power system')."""
+
+    omega: float = 30.0
+    """Closed-loop natural frequency of each joint [rad/s]: Kp = ω², Kd = 2ζω."""
+    zeta: float = 1.0
+    """Closed-loop damping ratio (1 = critically damped)."""
+    torque_limit: list[float] = field(default_factory=lambda: [2.0, 4.0, 2.0])
+    """Torque limits of joints 1-3 [N m]; joint 2 needs about 1.1 N m to hold the arm out."""
+
+    def validate(self, prefix: str = "env.servo") -> None:
+        _check(self.omega > 0, f"{prefix}.omega", f"must be > 0, got {self.omega}")
+        _check(self.zeta > 0, f"{prefix}.zeta", f"must be > 0, got {self.zeta}")
+        _check(
+            len(self.torque_limit) == 3 and all(t > 0 for t in self.torque_limit),
+            f"{prefix}.torque_limit",
+            f"must be 3 positive numbers, got {list(self.torque_limit)}",
+        )
+
+
+@dataclass
+class TargetConfig:
+    """Floating target (Hydra group ``target``).
+
+    ``drift`` (training), ``spiral`` (Exp. 1), ``planar_arc`` (Exp. 2), ``static``.
+    """
+
+    kind: str = "drift"
+    """One of drift, spiral, planar_arc, static."""
+    speed: float = 0.03
+    """drift: typical target speed [m/s]; spiral / planar_arc: speed along the path [m/s]."""
+    radius_range: list[float] = field(default_factory=lambda: [0.12, 0.30])
+    """drift / static: distance range of targets from the shoulder [m] (shell 0.05-0.35)."""
+    azimuth_range: list[float] = field(default_factory=lambda: [-90.0, 90.0])
+    """drift / static: θ1 range of targets [deg]; the front half keeps off the drone body."""
+    elevation_range: list[float] = field(default_factory=lambda: [-60.0, 45.0])
+    """drift / static: elevation range of targets above the X0-Y0 plane [deg]."""
+    center: list[float] = field(default_factory=lambda: [0.20, 0.0, 0.0])
+    """spiral / planar_arc: centre of the path [m]."""
+    path_radius: float = 0.06
+    """spiral / planar_arc: radius of the circle or arc [m]."""
+    pitch: float = 0.04
+    """spiral: rise per turn along Z0 [m]."""
+    arc_angle: float = 180.0
+    """planar_arc: swept angle of the arc [deg], travelled back and forth."""
+
+    def validate(self, prefix: str = "target") -> None:
+        kinds = ("drift", "spiral", "planar_arc", "static")
+        _check(self.kind in kinds, f"{prefix}.kind", f"must be one of {kinds}, got {self.kind!r}")
+        _check(self.speed >= 0, f"{prefix}.speed", f"must be >= 0, got {self.speed}")
+        lo, hi = self.radius_range
+        _check(0.05 < lo <= hi < 0.35, f"{prefix}.radius_range",
+               f"must satisfy 0.05 < lo <= hi < 0.35 (reachable shell), got {[lo, hi]}")
+        _check(self.azimuth_range[0] <= self.azimuth_range[1], f"{prefix}.azimuth_range",
+               "must be [lo, hi] with lo <= hi")
+        _check(-90 <= self.elevation_range[0] <= self.elevation_range[1] <= 90,
+               f"{prefix}.elevation_range", "must be [lo, hi] within [-90, 90]")
+        _check(len(self.center) == 3, f"{prefix}.center", "must have 3 entries")
+        _check(self.path_radius >= 0, f"{prefix}.path_radius", "must be >= 0")
+
+
+@dataclass
+class DisturbanceConfig:
+    """Base disturbance (Hydra group ``disturbance``): ``none`` or ``base_sway``."""
+
+    kind: str = "none"
+    """none, or base_sway: the drone body shakes under wind."""
+    amplitude: list[float] = field(default_factory=lambda: [0.01, 0.01, 0.005])
+    """base_sway: sway amplitude along X0, Y0, Z0 [m] of each of the two sinusoids."""
+    frequency: list[float] = field(default_factory=lambda: [0.7, 1.9])
+    """base_sway: the two sway frequencies [Hz]; phases are random per env."""
+
+    def validate(self, prefix: str = "disturbance") -> None:
+        _check(self.kind in ("none", "base_sway"), f"{prefix}.kind",
+               f"must be 'none' or 'base_sway', got {self.kind!r}")
+        _check(len(self.amplitude) == 3 and all(a >= 0 for a in self.amplitude),
+               f"{prefix}.amplitude", "must be 3 numbers >= 0")
+        _check(len(self.frequency) >= 1 and all(f > 0 for f in self.frequency),
+               f"{prefix}.frequency", "must be one or more numbers > 0")
+
+
+@dataclass
+class EnvConfig:
+    """The ARA tracking MDP (Eq. 2, 35, settings 1-3; DESIGN.md §3)."""
+
+    num_envs: int = 1
+    """Environments stepped together in one batch (the paper uses 1)."""
+    action_mode: str = "delta_position"
+    """delta_position: p_cmd = p_a + a (default, README "Action"); acceleration: Eq. 2 literally."""
+    action_bound: float = 0.05
+    """|a_i| bound, setting 6; larger actions are clipped to it."""
+    control_dt: float = 0.05
+    """Control period [s] (one env step)."""
+    substeps: int = 10
+    """Physics sub-steps per control step."""
+    integrator: str = "semi_implicit_euler"
+    """semi_implicit_euler (fast, default) or rk4 (accurate, for checks)."""
+    success_threshold: float = 0.05
+    """Episode ends successfully when ‖p_t − p_a‖ <= this [m] (setting 2)."""
+    max_episode_steps: int = 256
+    """Γ, setting 2: episodes are truncated after this many steps."""
+    terminate_on_success: bool = True
+    """End the episode on success (training); evaluation rollouts set it False to track."""
+    compile: bool = False
+    """torch.compile the whole step (one fused kernel; a one-off compile of tens of seconds)."""
+    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    servo: ServoConfig = field(default_factory=ServoConfig)
+
+    def validate(self, prefix: str = "env") -> None:
+        _check(self.num_envs >= 1, f"{prefix}.num_envs", f"must be >= 1, got {self.num_envs}")
+        modes = ("delta_position", "acceleration")
+        _check(self.action_mode in modes, f"{prefix}.action_mode",
+               f"must be one of {modes}, got {self.action_mode!r}")
+        _check(self.action_bound > 0, f"{prefix}.action_bound", "must be > 0")
+        _check(self.control_dt > 0, f"{prefix}.control_dt", "must be > 0")
+        _check(self.substeps >= 1, f"{prefix}.substeps", "must be >= 1")
+        integrators = ("semi_implicit_euler", "rk4")
+        _check(self.integrator in integrators, f"{prefix}.integrator",
+               f"must be one of {integrators}, got {self.integrator!r}")
+        _check(self.success_threshold > 0, f"{prefix}.success_threshold", "must be > 0")
+        _check(self.max_episode_steps >= 1, f"{prefix}.max_episode_steps", "must be >= 1")
+        self.dynamics.validate(f"{prefix}.dynamics")
+        self.servo.validate(f"{prefix}.servo")

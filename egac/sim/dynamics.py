@@ -1,0 +1,213 @@
+"""Lagrangian dynamics of the 3 driven joints, τ = D(q)q̈ + B(q, q̇) + G(q) (Eq. 31).
+
+The paper's printed D(q), B and G (Eq. 32-34) do not come from one geometry (link 2 uses
+cos²q2 where link 3 uses sin q2, and D22/D23 miss the cos q3 coupling), so they do not
+conserve energy. We derive the model from the same D-H geometry as the kinematics
+(README "Dynamics"): link 2 and link 3 are point masses m2, m3 at r2, r3 along the links,
+joint 1 carries a turntable inertia I1, and the wrist (θ4 = −(θ2+θ3), θ5 = 0) is slaved.
+
+A point at distance r along link 3 lies at ρ = l2 c2 + r c23 from the Z0 axis and at
+height z = −l2 s2 − r s23, so with T = ½ Σ m (ρ̇² + ρ²q̇1² + ż²):
+
+    D11 = I1 + m2 r2² c2² + m3 (l2 c2 + r3 c23)²
+    D22 = m2 r2² + m3 (l2² + r3² + 2 l2 r3 c3),   D23 = m3 (r3² + l2 r3 c3),   D33 = m3 r3²
+    D12 = D13 = 0
+
+B follows from the Christoffel symbols of D and G = −Σ m Jᵀ g_vec, where g_vec is the
+apparent gravity in the body frame (gravity minus the base acceleration, so base sway
+enters as an inertial force).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from egac.sim.config import DynamicsConfig, ServoConfig
+from egac.sim.kinematics import L2, L3
+
+
+@dataclass(frozen=True)
+class ArmParams:
+    """Plain-float parameters of the arm and servo, read once outside the hot loop."""
+
+    m2: float
+    r2: float
+    m3: float
+    r3: float
+    i1: float
+    l2: float
+    l3: float
+    gravity: float
+    damping: float
+    kp: float
+    kd: float
+    torque_limit: tuple[float, float, float]
+
+    @classmethod
+    def from_config(cls, dyn: DynamicsConfig, servo: ServoConfig) -> ArmParams:
+        return cls(
+            m2=dyn.m2, r2=dyn.r2, m3=dyn.m3, r3=dyn.r3, i1=dyn.i1, l2=L2, l3=L3,
+            gravity=dyn.gravity, damping=dyn.damping,
+            kp=servo.omega**2, kd=2.0 * servo.zeta * servo.omega,
+            torque_limit=tuple(float(t) for t in servo.torque_limit),
+        )
+
+
+def _trig(q: Tensor) -> tuple[Tensor, ...]:
+    q1, q2, q3 = q.unbind(-1)
+    c1, s1 = torch.cos(q1), torch.sin(q1)
+    c2, s2 = torch.cos(q2), torch.sin(q2)
+    c3, s3 = torch.cos(q3), torch.sin(q3)
+    c23 = c2 * c3 - s2 * s3
+    s23 = s2 * c3 + c2 * s3
+    return c1, s1, c2, s2, c3, s3, c23, s23
+
+
+def _terms(q: Tensor, qd: Tensor, p: ArmParams):
+    """Entries of D, the vector B, and the geometry that G needs (see :func:`terms`)."""
+    c1, s1, c2, s2, c3, s3, c23, s23 = _trig(q)
+    qd1, qd2, qd3 = qd.unbind(-1)
+    m2, r2, m3, r3, l2 = p.m2, p.r2, p.m3, p.r3, p.l2
+    rho2 = r2 * c2
+    rho3 = l2 * c2 + r3 * c23
+    d11 = p.i1 + m2 * rho2 * rho2 + m3 * rho3 * rho3
+    d22 = m2 * r2 * r2 + m3 * (l2 * l2 + r3 * r3 + 2.0 * l2 * r3 * c3)
+    d23 = m3 * (r3 * r3 + l2 * r3 * c3)
+    d33 = m3 * r3 * r3
+    # Christoffel symbols: ∂D11/∂q2, ∂D11/∂q3 and h = −∂D23/∂q3 = m3 l2 r3 s3.
+    dz3_2 = l2 * s2 + r3 * s23  # −∂ρ3/∂q2
+    dd11_2 = -2.0 * (m2 * rho2 * r2 * s2 + m3 * rho3 * dz3_2)
+    dd11_3 = -2.0 * m3 * rho3 * r3 * s23
+    h = m3 * l2 * r3 * s3
+    b1 = dd11_2 * qd1 * qd2 + dd11_3 * qd1 * qd3
+    b2 = -0.5 * dd11_2 * qd1 * qd1 - h * (2.0 * qd2 * qd3 + qd3 * qd3)
+    b3 = -0.5 * dd11_3 * qd1 * qd1 + h * qd2 * qd2
+    b = torch.stack((b1, b2, b3), -1)
+    # ∂U/∂q for a unit apparent gravity along the radial (h), tangential (t), vertical (z)
+    # directions; G = −Σ m Jᵀ g_vec is linear in g_vec.
+    geo = (c1, s1, -(m2 * rho2 + m3 * rho3), m2 * r2 * s2 + m3 * dz3_2,
+           m2 * r2 * c2 + m3 * rho3, m3 * r3 * s23, m3 * r3 * c23)
+    return d11, d22, d23, d33, b, geo
+
+
+def _gravity(geo, g_vec: Tensor) -> Tensor:
+    c1, s1, g1t, g2h, g2z, g3h, g3z = geo
+    gx, gy, gz = g_vec.unbind(-1)
+    gh = c1 * gx + s1 * gy
+    gt = c1 * gy - s1 * gx
+    return torch.stack((g1t * gt, g2h * gh + g2z * gz, g3h * gh + g3z * gz), -1)
+
+
+def _gravity_nominal(geo, gravity: float) -> Tensor:
+    g2z, g3z = geo[4], geo[6]
+    return torch.stack((torch.zeros_like(g2z), -gravity * g2z, -gravity * g3z), -1)
+
+
+def terms(q: Tensor, qd: Tensor, g_vec: Tensor, p: ArmParams) -> tuple[Tensor, ...]:
+    """The non-zero entries of D, and B, G of Eq. 31 for ``q, q̇`` ``(..., 3)``.
+
+    Args:
+        g_vec: apparent gravity in the body frame ``(..., 3)`` [m/s²].
+
+    Returns:
+        ``(d11, d22, d23, d33, b, g)``; ``d33`` is a float, ``b, g`` are ``(..., 3)``.
+    """
+    d11, d22, d23, d33, b, geo = _terms(q, qd, p)
+    return d11, d22, d23, d33, b, _gravity(geo, g_vec)
+
+
+def mass_matrix(q: Tensor, p: ArmParams) -> Tensor:
+    """D(q) ``(..., 3, 3)``, for checks; the hot path uses the entries of :func:`terms`."""
+    d11, d22, d23, d33, _, _ = _terms(q, torch.zeros_like(q), p)
+    z = torch.zeros_like(d11)
+    d33 = torch.full_like(d11, d33)
+    return torch.stack(
+        (torch.stack((d11, z, z), -1), torch.stack((z, d22, d23), -1),
+         torch.stack((z, d23, d33), -1)),
+        -2,
+    )
+
+
+def kinetic_energy(q: Tensor, qd: Tensor, p: ArmParams) -> Tensor:
+    """T = ½ q̇ᵀ D(q) q̇, ``(...,)``."""
+    return 0.5 * torch.einsum("...i,...ij,...j->...", qd, mass_matrix(q, p), qd)
+
+
+def potential_energy(q: Tensor, p: ArmParams) -> Tensor:
+    """U = Σ m g z of the two point masses (gravity along −Z0), ``(...,)``."""
+    s2 = torch.sin(q[..., 1])
+    s23 = torch.sin(q[..., 1] + q[..., 2])
+    z2 = -p.r2 * s2
+    z3 = -p.l2 * s2 - p.r3 * s23
+    return p.gravity * (p.m2 * z2 + p.m3 * z3)
+
+
+def solve(d11: Tensor, d22: Tensor, d23: Tensor, d33, rhs: Tensor) -> Tensor:
+    """Solve D(q) x = rhs for the block-diagonal D (1 + 2×2 blocks) in closed form."""
+    r1, r2, r3 = rhs.unbind(-1)
+    inv_det = 1.0 / (d22 * d33 - d23 * d23)
+    return torch.stack(
+        (r1 / d11, (d33 * r2 - d23 * r3) * inv_det, (d22 * r3 - d23 * r2) * inv_det), -1
+    )
+
+
+def wrap_angle(x: Tensor) -> Tensor:
+    """Wrap to [−π, π)."""
+    return torch.remainder(x + torch.pi, 2.0 * torch.pi) - torch.pi
+
+
+def physics_substeps(
+    q: Tensor, qd: Tensor, q_target: Tensor, g_vec: Tensor | None, p: ArmParams, h: float,
+    substeps: int, integrator: str = "semi_implicit_euler", servo: bool = True,
+) -> tuple[Tensor, Tensor]:
+    """Advance the servoed arm by ``substeps`` physics steps of length ``h``.
+
+    Each sub-step applies the computed-torque PD servo τ = D(Kp e − Kd q̇) + B + G_nominal,
+    clipped to the torque limits (the servo knows gravity but not the base acceleration, so
+    sway acts as an unmodelled disturbance), then the forward dynamics
+    q̈ = D⁻¹(τ − B − G − damping·q̇) of Eq. 31 with the apparent gravity ``g_vec``.
+
+    Shapes: ``q, q̇, q_target`` ``(n, 3)``, ``g_vec`` ``(n, 3)`` or None for plain gravity.
+    ``servo=False`` gives the passive arm (τ = 0). A pure function of tensors (no host
+    syncs, no data-dependent branches), so ``torch.compile`` can fuse it.
+    """
+    lim = torch.tensor(p.torque_limit, dtype=q.dtype, device=q.device)
+    kp, kd = p.kp, p.kd
+
+    def f(q: Tensor, qd: Tensor) -> Tensor:
+        d11, d22, d23, d33, b, geo = _terms(q, qd, p)
+        g_nom = _gravity_nominal(geo, p.gravity)
+        g = g_nom if g_vec is None else _gravity(geo, g_vec)
+        if servo:
+            e = q_target - q
+            # Joint 1's error is wrapped so the turntable takes the short way round.
+            e = torch.cat((wrap_angle(e[..., :1]), e[..., 1:]), -1)
+            u1, u2, u3 = (kp * e - kd * qd).unbind(-1)
+            du = torch.stack((d11 * u1, d22 * u2 + d23 * u3, d23 * u2 + d33 * u3), -1)
+            tau = torch.maximum(torch.minimum(du + b + g_nom, lim), -lim)
+            rhs = tau - b - g
+        else:
+            rhs = -b - g
+        if p.damping:
+            rhs = rhs - p.damping * qd
+        return solve(d11, d22, d23, d33, rhs)
+
+    for _ in range(substeps):
+        if integrator == "rk4":
+            k1v = f(q, qd)
+            k2v = f(q + 0.5 * h * qd, qd + 0.5 * h * k1v)
+            k3v = f(q + 0.5 * h * (qd + 0.5 * h * k1v), qd + 0.5 * h * k2v)
+            k4v = f(q + h * (qd + 0.5 * h * k2v), qd + h * k3v)
+            k2q = qd + 0.5 * h * k1v
+            k3q = qd + 0.5 * h * k2v
+            k4q = qd + h * k3v
+            q = q + (h / 6.0) * (qd + 2 * k2q + 2 * k3q + k4q)
+            qd = qd + (h / 6.0) * (k1v + 2 * k2v + 2 * k3v + k4v)
+        else:
+            # Semi-implicit (symplectic) Euler: velocity first, then position.
+            qd = qd + h * f(q, qd)
+            q = q + h * qd
+    return q, qd

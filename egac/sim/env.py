@@ -1,0 +1,265 @@
+"""The batched ARA tracking environment (Fig. 6, Eq. 2, 35, settings 1-3; DESIGN.md §3).
+
+One control step, for all envs at once:
+
+    action a (n, 3) → commanded end-effector position p_cmd (``delta_position``: p_a + a)
+    → IK (Eq. 17-19, projected into the reachable shell) → joint targets
+    → computed-torque PD servo + Lagrangian dynamics, ``substeps`` physics steps
+    → FK and Jacobian: the new p_a, ṗ_a.
+
+Observation s = [p_a, ṗ_a, p_t] (9, body frame), reward r = −‖p_t − p_a‖ (Eq. 35);
+``terminated`` when the error is within ``success_threshold``, ``truncated`` after
+``max_episode_steps``. Done envs are reset in the same step: ``obs`` is the first
+observation of the new episode and ``final_obs`` the true last observation of the old one,
+which is what a TD target must bootstrap from on truncation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from egac.sim import kinematics as kin
+from egac.sim import rng
+from egac.sim.config import DisturbanceConfig, EnvConfig, TargetConfig
+from egac.sim.dynamics import ArmParams, physics_substeps
+from egac.sim.targets import BaseSway, Target, sample_region
+
+OBS_DIM = 9
+ACT_DIM = 3
+
+
+@dataclass
+class StepOutput:
+    """What :meth:`ARAEnv.step` returns; every field has leading dimension ``num_envs``."""
+
+    obs: Tensor
+    """(n, 9) next observation, already the first of a new episode where done."""
+    reward: Tensor
+    """(n,) Eq. 35."""
+    terminated: Tensor
+    """(n,) bool: the episode ended in success (no bootstrap)."""
+    truncated: Tensor
+    """(n,) bool: the episode hit the time limit (bootstrap from ``final_obs``)."""
+    final_obs: Tensor
+    """(n, 9) the true next observation (== ``obs`` where not done)."""
+    success: Tensor
+    """(n,) bool: error within the success threshold after this step."""
+    episode_return: Tensor
+    """(n,) return of the episode that just ended (valid where terminated | truncated)."""
+    episode_length: Tensor
+    """(n,) length of the episode that just ended (valid where terminated | truncated)."""
+    error: Tensor
+    """(n,) tracking error ‖p_t − p_a‖ after this step (before any reset)."""
+
+    @property
+    def done(self) -> Tensor:
+        return self.terminated | self.truncated
+
+
+class ARAEnv:
+    """Batched airborne-robotic-arm target tracking, all state on ``device``.
+
+    Args:
+        env_cfg, target_cfg, disturbance_cfg: the configs (validated here).
+        device: where every tensor lives from creation on.
+        seed: seeds the env's own generator; same seed, same trajectory, bit for bit on CPU.
+    """
+
+    obs_dim = OBS_DIM
+    act_dim = ACT_DIM
+
+    def __init__(
+        self,
+        env_cfg: EnvConfig | None = None,
+        target_cfg: TargetConfig | None = None,
+        disturbance_cfg: DisturbanceConfig | None = None,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+        dtype: torch.dtype = torch.float32,
+    ):
+        self.cfg = env_cfg = env_cfg or EnvConfig()
+        target_cfg = target_cfg or TargetConfig()
+        disturbance_cfg = disturbance_cfg or DisturbanceConfig()
+        env_cfg.validate()
+        target_cfg.validate()
+        disturbance_cfg.validate()
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self.num_envs = n = int(env_cfg.num_envs)
+        self.action_bound = float(env_cfg.action_bound)
+        self.control_dt = float(env_cfg.control_dt)
+        self.target_cfg = target_cfg
+        self.params = ArmParams.from_config(env_cfg.dynamics, env_cfg.servo)
+        self.target = Target(target_cfg)
+        self.sway = BaseSway(disturbance_cfg)
+        self._h = self.control_dt / env_cfg.substeps
+        self._substeps = int(env_cfg.substeps)
+        self._integrator = env_cfg.integrator
+        self._delta = env_cfg.action_mode == "delta_position"
+        self._threshold = float(env_cfg.success_threshold)
+        self._max_steps = int(env_cfg.max_episode_steps)
+        self._terminate = bool(env_cfg.terminate_on_success)
+        self.check_finite = True
+        """Refuse NaN/inf actions (one host sync per step; turn off in benchmarks)."""
+        self.seed = int(seed)
+        self._env_ids = torch.arange(n, device=self.device, dtype=torch.long)
+        self._g_nominal = torch.tensor([0.0, 0.0, -self.params.gravity], device=self.device,
+                                       dtype=dtype)
+        self._sway_amp = torch.tensor(self.sway.amplitude, device=self.device, dtype=dtype)
+        self._step_fn = self._core
+        if env_cfg.compile:
+            self._step_fn = torch.compile(self._core, fullgraph=True, dynamic=False)
+        self._reset_all()
+
+    # ------------------------------------------------------------------ state
+    _STATE = ("q", "qd", "t", "steps", "ep_return", "target_params", "sway_params", "episode")
+
+    def _state(self) -> tuple[Tensor, ...]:
+        return tuple(getattr(self, k) for k in self._STATE)
+
+    def _initial(self, episode: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Fresh arm joints (at rest, reaching a point of the target region), target and
+        sway parameters of episode number ``episode`` ``(n,)`` of every env."""
+        k_t = self.target.num_uniforms
+        u = rng.uniform(self.seed, self._env_ids, episode, 3 + k_t + self.sway.num_params,
+                        self.dtype)
+        q0 = kin.ik(sample_region(self.target_cfg, u[:, :3]))[0][:, :3]
+        tp = self.target.sample(u[:, 3 : 3 + k_t])
+        sp = self.sway.sample(u[:, 3 + k_t :])
+        return q0, tp, sp
+
+    def _reset_all(self) -> None:
+        n, dev, dt = self.num_envs, self.device, self.dtype
+        self.episode = torch.zeros(n, device=dev, dtype=torch.long)
+        self.q, self.target_params, self.sway_params = self._initial(self.episode)
+        self.qd = torch.zeros(n, 3, device=dev, dtype=dt)
+        self.t = torch.zeros(n, device=dev, dtype=dt)
+        self.steps = torch.zeros(n, device=dev, dtype=torch.long)
+        self.ep_return = torch.zeros(n, device=dev, dtype=dt)
+
+    def reset(self, seed: int | None = None) -> Tensor:
+        """Reset every env (optionally reseeding); returns the first observation ``(n, 9)``."""
+        if seed is not None:
+            self.seed = int(seed)
+        self._reset_all()
+        return self.observe()
+
+    def _target_and_gravity(self, tparams: Tensor, sparams: Tensor, t: Tensor):
+        """Target position in the body frame and apparent gravity ``(n, 3)`` at time ``t``."""
+        p_t = self.target.position(tparams, t)
+        if not self.sway.enabled:
+            return p_t, None
+        d, dd = self.sway.displacement_and_accel(sparams, t, self._sway_amp)
+        return p_t - d, self._g_nominal - dd
+
+    def _observe(self, q: Tensor, qd: Tensor, tparams: Tensor, sparams: Tensor, t: Tensor):
+        p_a, jac = kin.point_jacobian(q, kin.L2, kin.L3)
+        v_a = (jac @ qd.unsqueeze(-1)).squeeze(-1)
+        p_t, _ = self._target_and_gravity(tparams, sparams, t)
+        return p_a, v_a, p_t
+
+    def observe(self) -> Tensor:
+        """The current observation [p_a, ṗ_a, p_t] ``(n, 9)``."""
+        return torch.cat(self._observe(self.q, self.qd, self.target_params, self.sway_params,
+                                       self.t), -1)
+
+    # ------------------------------------------------------------------- step
+    def _check_action(self, action: Tensor) -> Tensor:
+        if not isinstance(action, Tensor):
+            raise TypeError(f"action: expected a torch.Tensor of shape ({self.num_envs}, 3), "
+                            f"got {type(action).__name__}")
+        if action.shape != (self.num_envs, ACT_DIM):
+            raise ValueError(f"action: expected shape ({self.num_envs}, {ACT_DIM}) "
+                             f"(num_envs, 3), got {tuple(action.shape)}")
+        if not action.is_floating_point():
+            raise TypeError(f"action: expected a floating-point tensor, got {action.dtype}")
+        if action.device != self.device:
+            raise ValueError(f"action: expected a tensor on {self.device} (the env's device), "
+                             f"got one on {action.device}; move it with .to('{self.device}')")
+        if self.check_finite:
+            bad = ~torch.isfinite(action).all(-1)
+            if bool(bad.any()):
+                idx = bad.nonzero().flatten().tolist()
+                shown = idx[:10] + (["..."] if len(idx) > 10 else [])
+                raise ValueError(f"action: non-finite (NaN or inf) values in envs {shown}; "
+                                 "the env state was left unchanged")
+        return action.to(self.dtype)
+
+    def _core(self, q, qd, t, steps, ep_return, tparams, sparams, episode, action):
+        """One control step of every env as a pure function of tensors (compilable)."""
+        a = action.clamp(-self.action_bound, self.action_bound)
+        p_a, jac = kin.point_jacobian(q, kin.L2, kin.L3)
+        if self._delta:
+            p_cmd = p_a + a
+        else:
+            # Eq. 2 read literally: a is an end-effector acceleration over one period.
+            v_a = (jac @ qd.unsqueeze(-1)).squeeze(-1)
+            dt = self.control_dt
+            p_cmd = p_a + v_a * dt + 0.5 * dt * dt * a
+        q_target = kin.ik(p_cmd, theta1_fallback=q[:, 0])[0][:, :3]
+        # The base acceleration is held over the control step (evaluated at its middle).
+        _, g_vec = self._target_and_gravity(tparams, sparams, t + 0.5 * self.control_dt)
+        q, qd = physics_substeps(q, qd, q_target, g_vec, self.params, self._h, self._substeps,
+                                 self._integrator)
+        t = t + self.control_dt
+        steps = steps + 1
+        p_a, v_a, p_t = self._observe(q, qd, tparams, sparams, t)
+        error = (p_t - p_a).norm(dim=-1)
+        reward = -error  # Eq. 35
+        success = error <= self._threshold
+        terminated = success & self._terminate
+        truncated = (steps >= self._max_steps) & ~terminated
+        done = terminated | truncated
+        ep_return = ep_return + reward
+        final_obs = torch.cat((p_a, v_a, p_t), -1)
+
+        # Same-step auto-reset by masks: fresh episodes where done, carried state elsewhere.
+        episode = episode + done.long()
+        q0, tp, sp = self._initial(episode)
+        m = done.unsqueeze(-1)
+        zero = torch.zeros_like(t)
+        new = (
+            torch.where(m, q0, q), torch.where(m, torch.zeros_like(qd), qd),
+            torch.where(done, zero, t), torch.where(done, torch.zeros_like(steps), steps),
+            torch.where(done, zero, ep_return), torch.where(m, tp, tparams),
+            torch.where(m, sp, sparams), episode,
+        )
+        obs = torch.where(m, torch.cat(self._observe(new[0], new[1], new[5], new[6], new[2]),
+                                       -1), final_obs)
+        out = (obs, reward, terminated, truncated, final_obs, success, ep_return, steps, error)
+        return new, out
+
+    def step(self, action: Tensor) -> StepOutput:
+        """Advance every env by one control step with ``action`` ``(n, 3)``.
+
+        Actions are clipped to ±``action_bound`` (setting 6) and commanded positions outside
+        the reachable shell are projected into it; a wrong shape, dtype or device, or a
+        non-finite value, raises before any state changes.
+        """
+        a = self._check_action(action)
+        new, out = self._step_fn(*self._state(), a)
+        for k, v in zip(self._STATE, new, strict=True):
+            setattr(self, k, v)
+        return StepOutput(*out)
+
+    # ---------------------------------------------------------- checkpointing
+    def state_dict(self) -> dict:
+        """Everything needed to continue bit for bit: arm, episode clocks, targets, counters."""
+        sd = {k: getattr(self, k).clone() for k in self._STATE}
+        sd.update(seed=self.seed, num_envs=self.num_envs)
+        return sd
+
+    def load_state_dict(self, sd: dict) -> None:
+        if int(sd["num_envs"]) != self.num_envs:
+            raise ValueError(f"env state was saved with env.num_envs={sd['num_envs']}, "
+                             f"this env has env.num_envs={self.num_envs}")
+        for k in self._STATE:
+            cur = getattr(self, k)
+            if sd[k].shape != cur.shape:
+                raise ValueError(f"env state '{k}' has shape {tuple(sd[k].shape)}, "
+                                 f"expected {tuple(cur.shape)} (different target/disturbance?)")
+            setattr(self, k, sd[k].to(device=self.device, dtype=cur.dtype).clone())
+        self.seed = int(sd["seed"])

@@ -1,0 +1,143 @@
+"""Floating targets and the base-sway disturbance, as batched closed-form functions of time.
+
+Every target is a per-env parameter set drawn at episode reset plus a function
+``position(params, t) -> (n, 3)`` of the episode time ``t`` ``(n,)``, so the env needs no
+per-target state beyond the parameters and a reset is a masked parameter swap.
+
+- ``drift`` (training): a start drawn in the target region (spherical ranges in the
+  config), then one slow sinusoid in each of radius, azimuth and elevation with random
+  frequency and phase, clamped to the region; peak speed about ``speed`` per coordinate.
+- ``static``: a centre drawn in the same region, not moving.
+- ``spiral`` (Exp. 1, Fig. 12): a horizontal circle of radius ``path_radius`` about
+  ``center`` travelled at ``speed``, rising and falling smoothly by ``pitch`` per turn
+  over three turns.
+- ``planar_arc`` (Exp. 2, Fig. 16): a horizontal arc of ``arc_angle`` about ``center``,
+  swept back and forth with peak path speed ``speed``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from egac.sim.config import DisturbanceConfig, TargetConfig
+
+SPIRAL_TURNS = 3.0
+
+
+def _scale(u: Tensor, lo: float, hi: float) -> Tensor:
+    return lo + (hi - lo) * u
+
+
+def sample_region(cfg: TargetConfig, u: Tensor) -> Tensor:
+    """Points uniform in (radius, azimuth, sin elevation) of the target region, ``(n, 3)``,
+    from uniforms ``u`` ``(n, 3)`` in [0, 1)."""
+    r = _scale(u[:, 0], *cfg.radius_range)
+    az = _scale(u[:, 1], *(math.radians(a) for a in cfg.azimuth_range))
+    sin_el = _scale(u[:, 2], *(math.sin(math.radians(e)) for e in cfg.elevation_range))
+    cos_el = torch.sqrt(1.0 - sin_el * sin_el)
+    return torch.stack((r * cos_el * torch.cos(az), r * cos_el * torch.sin(az), r * sin_el), -1)
+
+
+class Target:
+    """Batched target of one ``kind``; ``params`` is a ``(n, k)`` tensor owned by the env."""
+
+    def __init__(self, cfg: TargetConfig):
+        self.cfg = cfg
+        self.kind = cfg.kind
+        self.center = cfg.center
+
+    @property
+    def num_params(self) -> int:
+        return 9 if self.kind == "drift" else 3
+
+    @property
+    def num_uniforms(self) -> int:
+        """Uniforms one reset consumes."""
+        return {"drift": 9, "static": 3}.get(self.kind, 0)
+
+    def sample(self, u: Tensor) -> Tensor:
+        """Per-env parameters at reset, ``(n, num_params)``, from uniforms ``(n, num_uniforms)``."""
+        if self.kind in ("drift", "static"):
+            c = sample_region(self.cfg, u[:, :3])
+            if self.kind == "static":
+                return c
+            omega = _scale(u[:, 3:6], 0.3, 1.0)
+            phase = _scale(u[:, 6:9], 0.0, 2 * math.pi)
+            return torch.cat((c, omega, phase), -1)
+        # Experiment trajectories are deterministic: the parameters are the centre.
+        c = torch.tensor(self.center, device=u.device, dtype=u.dtype)
+        return c.expand(u.shape[0], 3)
+
+    def position(self, params: Tensor, t: Tensor) -> Tensor:
+        """Target position in the world frame at episode time ``t`` ``(n,)``, ``(n, 3)``."""
+        cfg = self.cfg
+        c = params[:, :3]
+        if self.kind == "static":
+            return c
+        if self.kind == "drift":
+            # Drift in spherical coordinates (radius, azimuth, elevation), each a sinusoid
+            # of peak speed `speed` clamped to the region, so targets stay reachable.
+            omega, phase = params[:, 3:6], params[:, 6:9]
+            r0 = c.norm(dim=-1)
+            az0 = torch.atan2(c[:, 1], c[:, 0])
+            el0 = torch.asin((c[:, 2] / r0).clamp(-1.0, 1.0))
+            wave = (cfg.speed / omega) * (torch.sin(omega * t[:, None] + phase) - torch.sin(phase))
+            r = (r0 + wave[:, 0]).clamp(*cfg.radius_range)
+            az = (az0 + wave[:, 1] / r0).clamp(*(math.radians(a) for a in cfg.azimuth_range))
+            el = (el0 + wave[:, 2] / r0).clamp(*(math.radians(e) for e in cfg.elevation_range))
+            return torch.stack(
+                (r * torch.cos(el) * torch.cos(az), r * torch.cos(el) * torch.sin(az),
+                 r * torch.sin(el)), -1
+            )
+        radius = max(cfg.path_radius, 1e-9)
+        if self.kind == "spiral":
+            theta = (cfg.speed / radius) * t
+            height = cfg.pitch * SPIRAL_TURNS
+            dz = -0.5 * height * torch.cos(theta / SPIRAL_TURNS)
+            return c + torch.stack(
+                (radius * torch.cos(theta), radius * torch.sin(theta), dz), -1
+            )
+        # planar_arc: φ(t) = (arc/2) sin(ωt), peak path speed R·(arc/2)·ω = speed.
+        half = 0.5 * math.radians(cfg.arc_angle)
+        omega = cfg.speed / max(radius * half, 1e-9)
+        phi = half * torch.sin(omega * t)
+        return c + torch.stack(
+            (radius * (torch.cos(phi) - 1.0), radius * torch.sin(phi), torch.zeros_like(phi)), -1
+        )
+
+
+class BaseSway:
+    """Wind-driven sway d(t) of the drone body, a sum of sinusoids with per-env phases.
+
+    The arm's base moves by d(t) in the world, so the target seen in the body frame moves by
+    −d(t), and every link feels the inertial acceleration −d̈(t) (added to gravity).
+    """
+
+    def __init__(self, cfg: DisturbanceConfig):
+        self.enabled = cfg.kind == "base_sway"
+        self.amplitude = list(cfg.amplitude)
+        self.omega = [2 * math.pi * f for f in cfg.frequency]
+
+    @property
+    def num_params(self) -> int:
+        """Phases per env (zero when the sway is off)."""
+        return 3 * len(self.omega) if self.enabled else 0
+
+    def sample(self, u: Tensor) -> Tensor:
+        """Per-env phases ``(n, num_params)`` from uniforms of the same shape."""
+        return _scale(u, 0.0, 2 * math.pi)
+
+    def displacement_and_accel(
+        self, phases: Tensor, t: Tensor, amp: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """d(t) and d̈(t) ``(n, 3)`` for phases ``(n, 3k)``, time ``t`` ``(n,)`` and the
+        per-axis amplitudes ``amp`` ``(3,)``."""
+        d = dd = None
+        for k, w in enumerate(self.omega):
+            s = torch.sin(w * t[:, None] + phases[:, 3 * k : 3 * k + 3]) * amp
+            d = s if d is None else d + s
+            dd = -(w * w) * s if dd is None else dd - (w * w) * s
+        return d, dd
