@@ -24,11 +24,17 @@ from torch import Tensor
 from egac.sim import kinematics as kin
 from egac.sim import rng
 from egac.sim.config import DisturbanceConfig, EnvConfig, TargetConfig
-from egac.sim.dynamics import ArmParams, physics_substeps
+from egac.sim.dynamics import ArmParams, physics_substeps, soa
 from egac.sim.targets import BaseSway, Target, sample_region
 
 OBS_DIM = 9
 ACT_DIM = 3
+
+
+def _obs_soa(p_a: Tensor, v_a: Tensor, p_t: Tensor) -> Tensor:
+    """[p_a, ṗ_a, p_t] as an ``(n, 9)`` view of (9, n) storage: inside a compiled step every
+    row is written contiguously, which keeps the fused loop vectorised."""
+    return torch.cat((p_a.T, v_a.T, p_t.T), 0).T
 
 
 @dataclass
@@ -109,9 +115,15 @@ class ARAEnv:
         self._g_nominal = torch.tensor([0.0, 0.0, -self.params.gravity], device=self.device,
                                        dtype=dtype)
         self._sway_amp = torch.tensor(self.sway.amplitude, device=self.device, dtype=dtype)
-        self._step_fn = self._core
+        self._pre_fn, self._physics_fn, self._post_fn = self._pre, self._physics, self._post
+        self._reset = self._reset_indexed if self.device.type == "cpu" else self._reset_masked
         if env_cfg.compile:
-            self._step_fn = torch.compile(self._core, fullgraph=True, dynamic=False)
+            self._pre_fn, self._physics_fn, self._post_fn = (
+                torch.compile(f, fullgraph=True, dynamic=False)
+                for f in (self._pre, self._physics, self._post)
+            )
+            if self.device.type != "cpu":
+                self._reset = torch.compile(self._reset_masked, fullgraph=True, dynamic=False)
         self._reset_all()
 
     # ------------------------------------------------------------------ state
@@ -120,12 +132,12 @@ class ARAEnv:
     def _state(self) -> tuple[Tensor, ...]:
         return tuple(getattr(self, k) for k in self._STATE)
 
-    def _initial(self, episode: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def _initial(self, episode: Tensor, env_ids: Tensor | None = None):
         """Fresh arm joints (at rest, reaching a point of the target region), target and
-        sway parameters of episode number ``episode`` ``(n,)`` of every env."""
+        sway parameters of episode number ``episode`` ``(k,)`` of envs ``env_ids`` (all)."""
         k_t = self.target.num_uniforms
-        u = rng.uniform(self.seed, self._env_ids, episode, 3 + k_t + self.sway.num_params,
-                        self.dtype)
+        ids = self._env_ids if env_ids is None else env_ids
+        u = rng.uniform(self.seed, ids, episode, 3 + k_t + self.sway.num_params, self.dtype)
         q0 = kin.ik(sample_region(self.target_cfg, u[:, :3]))[0][:, :3]
         tp = self.target.sample(u[:, 3 : 3 + k_t])
         sp = self.sway.sample(u[:, 3 + k_t :])
@@ -134,8 +146,9 @@ class ARAEnv:
     def _reset_all(self) -> None:
         n, dev, dt = self.num_envs, self.device, self.dtype
         self.episode = torch.zeros(n, device=dev, dtype=torch.long)
-        self.q, self.target_params, self.sway_params = self._initial(self.episode)
-        self.qd = torch.zeros(n, 3, device=dev, dtype=dt)
+        q0, tp, sp = self._initial(self.episode)
+        self.q, self.target_params, self.sway_params = soa(q0), soa(tp), soa(sp)
+        self.qd = soa(torch.zeros(n, 3, device=dev, dtype=dt))
         self.t = torch.zeros(n, device=dev, dtype=dt)
         self.steps = torch.zeros(n, device=dev, dtype=torch.long)
         self.ep_return = torch.zeros(n, device=dev, dtype=dt)
@@ -188,22 +201,28 @@ class ARAEnv:
                                  "the env state was left unchanged")
         return action.to(self.dtype)
 
-    def _core(self, q, qd, t, steps, ep_return, tparams, sparams, episode, action):
-        """One control step of every env as a pure function of tensors (compilable)."""
+    def _pre(self, q, qd, t, tparams, sparams, action):
+        """Action → joint targets (IK) and the apparent gravity held over the step."""
         a = action.clamp(-self.action_bound, self.action_bound)
-        p_a, jac = kin.point_jacobian(q, kin.L2, kin.L3)
         if self._delta:
-            p_cmd = p_a + a
+            p_cmd = kin.ee_position(q) + a
         else:
             # Eq. 2 read literally: a is an end-effector acceleration over one period.
+            p_a, jac = kin.point_jacobian(q, kin.L2, kin.L3)
             v_a = (jac @ qd.unsqueeze(-1)).squeeze(-1)
             dt = self.control_dt
             p_cmd = p_a + v_a * dt + 0.5 * dt * dt * a
         q_target = kin.ik(p_cmd, theta1_fallback=q[:, 0])[0][:, :3]
         # The base acceleration is held over the control step (evaluated at its middle).
         _, g_vec = self._target_and_gravity(tparams, sparams, t + 0.5 * self.control_dt)
-        q, qd = physics_substeps(q, qd, q_target, g_vec, self.params, self._h, self._substeps,
-                                 self._integrator)
+        return soa(q_target), (None if g_vec is None else soa(g_vec))
+
+    def _physics(self, q, qd, q_target, g_vec):
+        return physics_substeps(q, qd, q_target, g_vec, self.params, self._h, self._substeps,
+                                self._integrator)
+
+    def _post(self, q, qd, t, steps, ep_return, tparams, sparams):
+        """Reward (Eq. 35), success and time limit after the physics, before any reset."""
         t = t + self.control_dt
         steps = steps + 1
         p_a, v_a, p_t = self._observe(q, qd, tparams, sparams, t)
@@ -212,25 +231,52 @@ class ARAEnv:
         success = error <= self._threshold
         terminated = success & self._terminate
         truncated = (steps >= self._max_steps) & ~terminated
-        done = terminated | truncated
-        ep_return = ep_return + reward
-        final_obs = torch.cat((p_a, v_a, p_t), -1)
+        final_obs = _obs_soa(p_a, v_a, p_t)
+        return t, steps, ep_return + reward, final_obs, reward, terminated, truncated, success, error
 
-        # Same-step auto-reset by masks: fresh episodes where done, carried state elsewhere.
+    def _reset_masked(self, done, q, qd, t, steps, ep_return, tparams, sparams, episode,
+                      final_obs):
+        """Same-step auto-reset by masks over all envs (no host sync; the CUDA path)."""
         episode = episode + done.long()
         q0, tp, sp = self._initial(episode)
         m = done.unsqueeze(-1)
         zero = torch.zeros_like(t)
-        new = (
-            torch.where(m, q0, q), torch.where(m, torch.zeros_like(qd), qd),
-            torch.where(done, zero, t), torch.where(done, torch.zeros_like(steps), steps),
-            torch.where(done, zero, ep_return), torch.where(m, tp, tparams),
-            torch.where(m, sp, sparams), episode,
-        )
-        obs = torch.where(m, torch.cat(self._observe(new[0], new[1], new[5], new[6], new[2]),
-                                       -1), final_obs)
-        out = (obs, reward, terminated, truncated, final_obs, success, ep_return, steps, error)
-        return new, out
+        q = torch.where(m, q0, q)
+        qd = torch.where(m, torch.zeros_like(qd), qd)
+        t = torch.where(done, zero, t)
+        steps = torch.where(done, torch.zeros_like(steps), steps)
+        ep_return = torch.where(done, zero, ep_return)
+        tparams = torch.where(m, tp, tparams)
+        sparams = torch.where(m, sp, sparams)
+        obs = torch.where(m, torch.cat(self._observe(q, qd, tparams, sparams, t), -1),
+                          final_obs)
+        return (q, qd, t, steps, ep_return, tparams, sparams, episode), obs
+
+    def _reset_indexed(self, done, q, qd, t, steps, ep_return, tparams, sparams, episode,
+                       final_obs):
+        """Same-step auto-reset of just the done envs, gathered by index (the CPU path).
+
+        Episodes end every few to 256 steps, so sampling fresh starts for only those envs
+        costs a small fraction of sampling them for all; on CPU the index lookup is no
+        device sync.
+        """
+        state = (q, qd, t, steps, ep_return, tparams, sparams, episode)
+        idx = done.nonzero().squeeze(-1)
+        if idx.numel() == 0:
+            return state, final_obs
+        q, qd, t, steps, ep_return, tparams, sparams, episode = (x.clone() for x in state)
+        episode[idx] += 1
+        q0, tp, sp = self._initial(episode[idx], self._env_ids[idx])
+        q[idx] = q0
+        qd[idx] = 0.0
+        t[idx] = 0.0
+        steps[idx] = 0
+        ep_return[idx] = 0.0
+        tparams[idx] = tp
+        sparams[idx] = sp
+        obs = final_obs.clone()
+        obs[idx] = torch.cat(self._observe(q0, qd[idx], tp, sp, t[idx]), -1)
+        return (q, qd, t, steps, ep_return, tparams, sparams, episode), obs
 
     def step(self, action: Tensor) -> StepOutput:
         """Advance every env by one control step with ``action`` ``(n, 3)``.
@@ -239,11 +285,20 @@ class ARAEnv:
         the reachable shell are projected into it; a wrong shape, dtype or device, or a
         non-finite value, raises before any state changes.
         """
-        a = self._check_action(action)
-        new, out = self._step_fn(*self._state(), a)
+        a = soa(self._check_action(action))
+        q, qd, t, steps, ep_return, tparams, sparams, episode = self._state()
+        q_target, g_vec = self._pre_fn(q, qd, t, tparams, sparams, a)
+        q, qd = self._physics_fn(q, qd, q_target, g_vec)
+        t, steps, ep_ret, final_obs, reward, terminated, truncated, success, error = (
+            self._post_fn(q, qd, t, steps, ep_return, tparams, sparams))
+        done = terminated | truncated
+        new, obs = self._reset(done, q, qd, t, steps, ep_ret, tparams, sparams, episode,
+                               final_obs)
         for k, v in zip(self._STATE, new, strict=True):
             setattr(self, k, v)
-        return StepOutput(*out)
+        return StepOutput(obs=obs, reward=reward, terminated=terminated, truncated=truncated,
+                          final_obs=final_obs, success=success, episode_return=ep_ret,
+                          episode_length=steps, error=error)
 
     # ---------------------------------------------------------- checkpointing
     def state_dict(self) -> dict:

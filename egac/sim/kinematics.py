@@ -95,29 +95,39 @@ def full_joints(q: Tensor) -> Tensor:
     return torch.cat((q, t4.unsqueeze(-1), torch.zeros_like(t4).unsqueeze(-1)), -1)
 
 
+def _project_components(px, py, pz, l2, l3, margin):
+    """Per-component :func:`project_to_shell` (no reductions over a last dim, so a compiled
+    step keeps one vectorised loop)."""
+    r_lo = abs(l2 - l3) + margin
+    r_hi = l2 + l3 - margin
+    r2 = px * px + py * py + pz * pz
+    # sqrt of a clamped square: finite gradients at the origin too.
+    r = r2.clamp_min(1e-18).sqrt()
+    reachable = (r >= r_lo) & (r <= r_hi)
+    scale = r.clamp(r_lo, r_hi) / r
+    # The origin has no radial direction: send it straight down to the inner shell, on the
+    # joint-1 axis, where IK keeps θ1 (so no azimuth needs inventing).
+    at_origin = r2 <= 1e-18
+    px = torch.where(at_origin, 0.0, px * scale)
+    py = torch.where(at_origin, 0.0, py * scale)
+    pz = torch.where(at_origin, -r_lo, pz * scale)
+    return px, py, pz, reachable
+
+
 def project_to_shell(
     p: Tensor,
     l2: float = L2,
     l3: float = L3,
     margin: float = SHELL_MARGIN,
-    fallback_azimuth: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Project positions radially into the reachable shell ``|l2−l3| + m ≤ |p| ≤ l2+l3 − m``.
 
     Returns ``(p_projected, reachable)`` where ``reachable`` (``(...,)`` bool) is True where
-    ``p`` already lay inside the shell. A point at the origin (no radial direction) is sent
-    to the inner shell along ``fallback_azimuth`` (or +X0).
+    ``p`` already lay inside the shell. The origin (no radial direction) is sent straight
+    down to the inner shell.
     """
-    r_lo = abs(l2 - l3) + margin
-    r_hi = l2 + l3 - margin
-    # sqrt of a clamped square: finite gradients at the origin too.
-    r = (p * p).sum(-1, keepdim=True).clamp_min(1e-18).sqrt()
-    reachable = ((r >= r_lo) & (r <= r_hi)).squeeze(-1)
-    az = torch.zeros_like(r[..., 0]) if fallback_azimuth is None else fallback_azimuth
-    fallback_dir = torch.stack((torch.cos(az), torch.sin(az), torch.zeros_like(az)), -1)
-    direction = torch.where(r > 1e-9, p / r.clamp_min(1e-9), fallback_dir)
-    p_proj = direction * r.clamp(r_lo, r_hi)
-    return p_proj, reachable
+    px, py, pz, reachable = _project_components(*p.unbind(-1), l2, l3, margin)
+    return torch.stack((px, py, pz), -1), reachable
 
 
 def ik(
@@ -137,8 +147,7 @@ def ik(
         ``(theta, reachable)``: joint angles ``(..., 5)`` that reach the projection of ``p``
         into the reachable shell (never NaN), and the reachability mask ``(...,)``.
     """
-    p, reachable = project_to_shell(p, l2, l3, fallback_azimuth=theta1_fallback)
-    px, py, pz = p.unbind(-1)
+    px, py, pz, reachable = _project_components(*p.unbind(-1), l2, l3, SHELL_MARGIN)
     rho2 = px * px + py * py
     on_axis = rho2 < AXIS_EPS * AXIS_EPS
     rho = rho2.clamp_min(1e-18).sqrt()
@@ -148,12 +157,13 @@ def ik(
         on_axis, fallback, torch.atan2(torch.where(on_axis, 0.0, py), torch.where(on_axis, 1.0, px))
     )
     reachable = reachable & ~on_axis
-    c3 = ((p * p).sum(-1) - l2 * l2 - l3 * l3) / (2.0 * l2 * l3)  # Eq. 19
+    c3 = (rho2 + pz * pz - l2 * l2 - l3 * l3) / (2.0 * l2 * l3)  # Eq. 19
     c3 = c3.clamp(-1.0, 1.0)
     s3 = torch.sqrt((1.0 - c3 * c3).clamp_min(0.0))  # positive root: elbow branch
     theta3 = torch.atan2(s3, c3)
     theta2 = -torch.atan2(pz, rho) - torch.atan2(l3 * s3, l2 + l3 * c3)
-    theta = full_joints(torch.stack((theta1, theta2, theta3), -1))
+    theta4 = -(theta2 + theta3)
+    theta = torch.stack((theta1, theta2, theta3, theta4, torch.zeros_like(theta1)), -1)
     return theta, reachable
 
 
@@ -185,6 +195,14 @@ def point_jacobian(q: Tensor, a: float, r: float) -> tuple[Tensor, Tensor]:
         -2,
     )
     return x, jac
+
+
+def ee_position(q: Tensor, l2: float = L2, l3: float = L3) -> Tensor:
+    """End-effector position ``(..., 3)`` from ``q = (θ1, θ2, θ3)`` (Eq. 16 under setting 9)."""
+    q1, q2, q3 = q.unbind(-1)
+    rho = l2 * torch.cos(q2) + l3 * torch.cos(q2 + q3)
+    z = -l2 * torch.sin(q2) - l3 * torch.sin(q2 + q3)
+    return torch.stack((rho * torch.cos(q1), rho * torch.sin(q1), z), -1)
 
 
 def jacobian(q: Tensor, l2: float = L2, l3: float = L3) -> Tensor:

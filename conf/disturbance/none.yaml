@@ -1,0 +1,2 @@
+# Stationary base.
+kind: none

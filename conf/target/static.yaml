@@ -1,0 +1,2 @@
+# A fixed target per episode (plain reaching; for checks and debugging).
+kind: static

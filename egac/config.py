@@ -1,0 +1,279 @@
+"""The configuration schema of a training run, registered in Hydra's ConfigStore.
+
+The YAML files under ``conf/`` (shipped as the package ``egac.conf``) sit on top of the
+dataclasses here, so Hydra rejects a wrong type or an unknown key while it composes the
+config, naming the key (``full_key: algo.lr_actor``). Range checks that a type cannot
+express (a negative learning rate, γ outside [0, 1], a batch larger than the buffer) run in
+:func:`validate` before anything is built; each raises a :class:`ConfigError` whose message
+starts with the dotted key.
+
+Learners are registered once, in :data:`ALGOS`. Adding one (Eg-ac:
+``"egac": AlgoSpec(EgACConfig, EgAC)``) takes a config dataclass with ``validate(prefix)``,
+a learner class built as ``Learner(obs_dim, act_dim, action_bound, cfg, device, seed)``,
+an entry in :data:`ALGOS`, and a file ``conf/algo/<name>.yaml`` whose defaults list starts
+with ``/_schema_algo_<name>@_here_`` and which sets ``name: <name>``. The schema node is
+the config class plus a ``name`` field; it is stored outside the ``algo`` group, so
+``--help`` and the missing-``+algo`` message list only the YAML choices.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any
+
+import torch
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
+
+from egac.algos.ddpg import DDPG, DDPGConfig
+from egac.algos.egac import EgAC, EgACConfig
+from egac.algos.sac import SAC, SACConfig
+from egac.sim.config import DisturbanceConfig, EnvConfig, TargetConfig
+
+
+class ConfigError(ValueError):
+    """A configuration value that cannot work; the message starts with the dotted key."""
+
+
+@dataclass(frozen=True)
+class AlgoSpec:
+    """One learner: its config schema and the class the trainer builds from it."""
+
+    config: type
+    """Dataclass under ``conf/algo/<name>.yaml``, with ``validate(prefix)``."""
+    learner: type
+    """Built as ``learner(obs_dim, act_dim, action_bound, cfg, device, seed)``."""
+
+
+ALGOS: dict[str, AlgoSpec] = {
+    "ddpg": AlgoSpec(DDPGConfig, DDPG),
+    "sac": AlgoSpec(SACConfig, SAC),
+    "egac": AlgoSpec(EgACConfig, EgAC),
+}
+"""The learners ``+algo=<name>`` can choose; ``algo.name`` in the config is the key."""
+
+
+@dataclass
+class TrainConfig:
+    """The shared training loop (:mod:`egac.trainer`).
+
+    Warm-up is the learner's own ``algo.learning_starts`` (random actions, no updates until
+    then), so there is one key for it, not two that must agree.
+    """
+
+    total_steps: int = 20_000
+    """N, setting 3: environment transitions to collect, summed over ``env.num_envs``."""
+    updates_per_step: float = 1.0
+    """Gradient updates per collected transition (the UTD ratio); fractions accumulate."""
+    log_interval: int = 200
+    """Write TensorBoard scalars and episode rows every this many transitions."""
+    stats_window: int = 100
+    """``rollout/*`` means run over this many most recent episodes (as in SB3)."""
+    checkpoint_interval: int = 5_000
+    """Save a checkpoint every this many transitions (0: only at the end)."""
+    save_buffer: bool = False
+    """Put the replay buffer in checkpoints too (needed for an exact resume)."""
+    progress_bar: bool = True
+    """Show a tqdm bar with steps/s and the recent mean return."""
+
+    def validate(self, prefix: str = "train") -> None:
+        _check(self.total_steps >= 1, f"{prefix}.total_steps",
+               f"must be >= 1, got {self.total_steps}")
+        _check(self.updates_per_step > 0, f"{prefix}.updates_per_step",
+               f"must be > 0, got {self.updates_per_step}")
+        _check(self.log_interval >= 1, f"{prefix}.log_interval",
+               f"must be >= 1, got {self.log_interval}")
+        _check(self.stats_window >= 1, f"{prefix}.stats_window",
+               f"must be >= 1, got {self.stats_window}")
+        _check(self.checkpoint_interval >= 0, f"{prefix}.checkpoint_interval",
+               f"must be >= 0 (0: only at the end), got {self.checkpoint_interval}")
+
+
+@dataclass
+class Config:
+    """A training run: ``python -m egac.train +algo=<name> [key=value ...]``."""
+
+    seed: int = 0
+    """Seeds python, numpy and torch, the env, the replay buffer and the learner."""
+    device: str = "auto"
+    """auto (cuda when available, else cpu), cpu, cuda or cuda:<index>."""
+    threads: int = 1
+    """torch intra-op threads. The networks are small, so one thread is about as fast as
+    several, and parallel sweeps never oversubscribe the cores (with 2 threads on 2 busy
+    cores an update measured 10-50x slower). 0: $OMP_NUM_THREADS if set, else all cores."""
+    resume: str | None = None
+    """Checkpoint file, or a run directory / its checkpoints/ (latest step), to continue."""
+    train: TrainConfig = field(default_factory=TrainConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    target: TargetConfig = field(default_factory=TargetConfig)
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    algo: Any = MISSING
+    """Chosen on the command line with ``+algo=<name>``; see :data:`ALGOS`."""
+
+
+def _check(cond: bool, key: str, msg: str) -> None:
+    if not cond:
+        raise ConfigError(f"{key}: {msg}")
+
+
+def _algo_schema(name: str, cls: type) -> type:
+    """``cls`` plus a ``name`` field, the key into :data:`ALGOS`.
+
+    The subclass is a module attribute, so configs typed with it pickle by reference (as
+    the joblib and submitit launchers need).
+    """
+    schema = dataclasses.make_dataclass(
+        f"{cls.__name__}Schema", [("name", str, field(default=name))], bases=(cls,)
+    )
+    schema.__module__ = __name__
+    globals()[schema.__name__] = schema
+    return schema
+
+
+def register_configs() -> None:
+    """Store the schema nodes the YAML files build on (idempotent)."""
+    cs = ConfigStore.instance()
+    cs.store(name="config_schema", node=Config)
+    for name, spec in ALGOS.items():
+        cs.store(name=f"_schema_algo_{name}", node=_algo_schema(name, spec.config))
+
+
+register_configs()
+
+
+def algo_choices() -> list[str]:
+    """The options of ``+algo=``: the YAML files of the ``algo`` group."""
+    group = resources.files("egac.conf") / "algo"
+    return sorted(p.name.removesuffix(".yaml") for p in group.iterdir()
+                  if p.name.endswith(".yaml"))
+
+
+def missing_algo_message() -> str:
+    choices = algo_choices()
+    return (
+        "no learner chosen: add +algo=<name> to the command line, one of: "
+        f"{', '.join(choices)}\n  e.g. python -m egac.train +algo={choices[0]}"
+    )
+
+
+def _unknown_keys(node: DictConfig, schema: Any, prefix: str) -> list[str]:
+    """Dotted keys of ``node`` that the dataclass ``schema`` does not declare.
+
+    Hydra already refuses unknown keys in the YAML files and in ``key=value`` overrides;
+    ``+key=value`` slips into a typed node all the same, and ``OmegaConf.to_object``
+    would drop it silently.
+    """
+    if not dataclasses.is_dataclass(schema):
+        return []
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    bad = []
+    for key in node:
+        dotted = f"{prefix}.{key}" if prefix else str(key)
+        if key not in fields:
+            bad.append(dotted)
+            continue
+        if OmegaConf.is_missing(node, key):
+            continue
+        child = node[key]
+        if isinstance(child, DictConfig):
+            bad += _unknown_keys(child, OmegaConf.get_type(child), dotted)
+    return bad
+
+
+def validate(cfg: DictConfig | Config) -> Config:
+    """Check a composed config and return it as typed dataclasses.
+
+    Raises :class:`ConfigError` naming the key: no ``+algo=``, unknown keys, out-of-range
+    values (each part's own ``validate``) and the checks across parts.
+    """
+    if isinstance(cfg, Config):
+        cfg = OmegaConf.structured(cfg)
+    if "algo" not in cfg or OmegaConf.is_missing(cfg, "algo"):
+        raise ConfigError(f"algo: {missing_algo_message()}")
+    unknown = _unknown_keys(cfg, Config, "")
+    if unknown:
+        raise ConfigError(f"{unknown[0]}: unknown key (not in the schema); "
+                          "check the spelling or drop the leading '+'")
+    missing = sorted(OmegaConf.missing_keys(cfg))
+    if missing:
+        raise ConfigError(f"{missing[0]}: missing mandatory value")
+    name = cfg.algo.get("name")
+    if name not in ALGOS:
+        raise ConfigError(f"algo.name: must be one of {', '.join(sorted(ALGOS))}, got {name!r}")
+    obj: Config = OmegaConf.to_object(cfg)  # type: ignore[assignment]
+    spec = ALGOS[name]
+    if not isinstance(obj.algo, spec.config):
+        raise ConfigError(f"algo.name: {name!r} needs a {spec.config.__name__} config, this one "
+                          f"is a {type(obj.algo).__name__} (wrong algo YAML?)")
+    try:
+        obj.train.validate("train")
+        obj.env.validate("env")
+        obj.target.validate("target")
+        obj.disturbance.validate("disturbance")
+        obj.algo.validate("algo")
+    except ConfigError:
+        raise
+    except ValueError as e:
+        raise ConfigError(str(e)) from e
+
+    _check(0 <= obj.seed < 2**32, "seed", f"must be in [0, 2**32), got {obj.seed}")
+    _check(obj.threads >= 0, "threads", f"must be >= 0 (0: automatic), got {obj.threads}")
+    _check(_DEVICE_RE.fullmatch(obj.device) is not None, "device",
+           f"must be auto, cpu, cuda or cuda:<index>, got {obj.device!r}")
+    a = obj.algo
+    _check(a.batch_size <= a.buffer_size, "algo.batch_size",
+           f"must be <= algo.buffer_size ({a.buffer_size}), got {a.batch_size}")
+    _check(obj.env.num_envs <= a.buffer_size, "env.num_envs",
+           f"must be <= algo.buffer_size ({a.buffer_size}), got {obj.env.num_envs}")
+    _check(a.learning_starts <= a.buffer_size, "algo.learning_starts",
+           f"must be <= algo.buffer_size ({a.buffer_size}), got {a.learning_starts}")
+    _check(a.learning_starts < obj.train.total_steps, "algo.learning_starts",
+           f"must be < train.total_steps ({obj.train.total_steps}) or nothing is learned, "
+           f"got {a.learning_starts}")
+    return obj
+
+
+_DEVICE_RE = re.compile(r"auto|cpu|cuda(:\d+)?")
+
+
+def resolve_device(spec: str) -> torch.device:
+    """``auto`` → cuda if available, else cpu; ``cuda``/``cuda:N`` must exist."""
+    if _DEVICE_RE.fullmatch(spec) is None:
+        raise ConfigError(f"device: must be auto, cpu, cuda or cuda:<index>, got {spec!r}")
+    if spec == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if spec == "cpu":
+        return torch.device("cpu")
+    if not torch.cuda.is_available():
+        why = ("this torch is built without CUDA" if torch.version.cuda is None
+               else "no CUDA GPU is visible")
+        raise ConfigError(f"device: {spec!r} was asked for but {why}; "
+                          "use device=cpu or device=auto")
+    dev = torch.device(spec)
+    count = torch.cuda.device_count()
+    if dev.index is not None and dev.index >= count:
+        raise ConfigError(f"device: {spec!r} was asked for but only {count} CUDA device(s) "
+                          f"are visible (cuda:0..cuda:{count - 1})")
+    return dev
+
+
+def resolve_threads(threads: int) -> int:
+    """Intra-op threads for torch: ``threads``, else $OMP_NUM_THREADS, else usable cores."""
+    if threads > 0:
+        return threads
+    env = os.environ.get("OMP_NUM_THREADS", "")
+    if env.isdigit() and int(env) > 0:
+        return int(env)
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
+        os.cpu_count() or 1)
+
+
+def to_primitive(cfg: DictConfig | ListConfig | Config) -> dict[str, Any]:
+    """The config as plain dicts, lists and scalars (for checkpoints and hparams)."""
+    if not isinstance(cfg, DictConfig | ListConfig):
+        cfg = OmegaConf.structured(cfg)
+    return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]

@@ -1,0 +1,381 @@
+"""The training loop every learner shares: collect, store, update, log, checkpoint.
+
+One iteration steps all ``env.num_envs`` environments once::
+
+    action = learner.act(obs, global_step)          # random before algo.learning_starts
+    out = env.step(action)                          # auto-resets done envs in the same step
+    reward = learner.transform_reward(obs, out.final_obs, out.reward, out.terminated)  # if any
+    buffer.add(obs, action, reward, out.final_obs, out.terminated)
+    learner.on_episode_end(out.terminated | out.truncated)
+    global_step += num_envs
+    if buffer.size >= algo.learning_starts:        # the learner's warm-up is over
+        updates_per_step · num_envs × learner.update(buffer.sample(batch), global_step)
+
+``final_obs`` (the true last observation, not the reset one) goes into the buffer and only
+``terminated`` stops the bootstrap: a time-limit truncation is not the end of the task
+(DESIGN.md §3). ``global_step`` counts transitions, summed over envs; ``act`` sees the count
+before the step, ``update`` the count after it.
+
+Nothing in the loop reads a tensor back to the host: update metrics are summed on the
+device, episode ends are staged on the device (:class:`egac.logger.Logger`), and both are
+fetched once per ``train.log_interval``. That is also when the losses and the learner's
+parameters are checked for NaN/inf (and again before every checkpoint), so a diverged run
+stops with a message and its last checkpoint is a good one.
+
+Seeding: ``seed`` seeds python, numpy and torch's global RNG (which dropout draws from),
+the env, the learner's generator and (with a derived seed) the buffer's. All of them go
+into checkpoints, so on CPU a run resumed at step k continues exactly like the run that was
+never stopped (with ``train.save_buffer=true``; without the buffer the resumed run refills
+it first).
+"""
+
+from __future__ import annotations
+
+import logging
+import random
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+from tqdm import tqdm
+
+from egac.algos.base import Learner
+from egac.buffer import ReplayBuffer
+from egac.checkpoint import (
+    CHECKPOINT_DIR,
+    CheckpointError,
+    check_compatible,
+    checkpoint_path,
+    config_differences,
+    load_checkpoint,
+    save_checkpoint,
+)
+from egac.config import ALGOS, Config, resolve_device, to_primitive
+from egac.logger import Logger, flatten_hparams
+from egac.sim.env import ARAEnv
+
+log = logging.getLogger(__name__)
+
+RESUMABLE_CHANGES = ("resume", "threads", "device", "train.total_steps",
+                     "train.progress_bar", "train.log_interval", "train.checkpoint_interval",
+                     "train.save_buffer")
+"""Config keys a resumed run may change without changing what it computes."""
+_HPARAM_SKIP = ("resume", "threads", "train.progress_bar")
+
+
+class NonFiniteError(RuntimeError):
+    """A loss or parameter became NaN/inf; the run stops before writing a checkpoint."""
+
+
+@dataclass
+class TrainResult:
+    """What a finished run leaves behind."""
+
+    run_dir: Path
+    global_step: int
+    episodes: int
+    updates: int
+    last_checkpoint: Path | None
+    stats: dict[str, float]
+    """The final ``rollout/*`` means."""
+
+
+def derive_seed(seed: int, stream: int) -> int:
+    """An independent 32-bit seed for the ``stream``-th generator of a run."""
+    return int(np.random.SeedSequence([seed, stream]).generate_state(1)[0])
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)  # all devices
+
+
+def rng_state(device: torch.device) -> dict[str, Any]:
+    """Global RNG states as tensors and plain containers (weights_only-loadable)."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    state: dict[str, Any] = {
+        "python": random.getstate(),
+        "numpy": {"kind": kind, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": pos,
+                  "has_gauss": has_gauss, "cached_gaussian": cached},
+        "torch": torch.get_rng_state(),
+    }
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    random.setstate(state["python"])
+    npst = state["numpy"]
+    np.random.set_state((npst["kind"], npst["keys"].numpy().astype(np.uint32), npst["pos"],
+                         npst["has_gauss"], npst["cached_gaussian"]))
+    torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def make_env(cfg: Config, device: torch.device) -> ARAEnv:
+    env = ARAEnv(cfg.env, cfg.target, cfg.disturbance, device=device, seed=cfg.seed)
+    # The env's own NaN guard reads a flag back every step; the trainer checks the learner
+    # (where a NaN action would come from) at log intervals instead.
+    env.check_finite = False
+    return env
+
+
+def make_learner(cfg: Config, env: ARAEnv, device: torch.device) -> Learner:
+    learner_cls = ALGOS[cfg.algo.name].learner
+    return learner_cls(env.obs_dim, env.act_dim, env.action_bound, cfg.algo, device, cfg.seed)
+
+
+def make_buffer(cfg: Config, env: ARAEnv, device: torch.device) -> ReplayBuffer:
+    return ReplayBuffer(cfg.algo.buffer_size, env.obs_dim, env.act_dim, device,
+                        derive_seed(cfg.seed, 1))
+
+
+def _float_tensors(tree: Any, prefix: str = "") -> list[tuple[str, Tensor]]:
+    """``(dotted name, tensor)`` of every floating tensor in a nested state dict."""
+    if isinstance(tree, Tensor):
+        return [(prefix, tree)] if tree.is_floating_point() else []
+    if isinstance(tree, dict):
+        return [x for k, v in tree.items() for x in _float_tensors(v, f"{prefix}.{k}")]
+    if isinstance(tree, list | tuple):
+        return [x for i, v in enumerate(tree) for x in _float_tensors(v, f"{prefix}.{i}")]
+    return []
+
+
+class Trainer:
+    """Builds env, buffer, learner and logger for a validated config and runs the loop.
+
+    Args:
+        cfg: the validated config (:func:`egac.config.validate`).
+        run_dir: where events, ``episodes.csv`` and ``checkpoints/`` go (Hydra's run dir).
+    """
+
+    def __init__(self, cfg: Config, run_dir: str | Path) -> None:
+        self.cfg = cfg
+        self.run_dir = Path(run_dir)
+        # A checkpoint is read and checked in full before anything is written, so a failed
+        # start leaves no trace in the run directory.
+        ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
+        in_place = (ckpt is not None
+                    and Path(ckpt["path"]).resolve().parent.parent == self.run_dir.resolve())
+        if not in_place:
+            self._refuse_used_run_dir()
+        self.device = resolve_device(cfg.device)
+        self.config_tree = to_primitive(cfg)
+        seed_everything(cfg.seed)
+        self.env = make_env(cfg, self.device)
+        self.learner = make_learner(cfg, self.env, self.device)
+        self.buffer = make_buffer(cfg, self.env, self.device)
+
+        self.global_step = 0
+        self.updates = 0
+        self.pending_updates = 0.0
+        self._acc: dict[str, Tensor] = {}
+        self._acc_count = 0
+        self.last_checkpoint: Path | None = None
+        self.obs = self.env.reset()
+
+        if ckpt is not None:
+            self._resume(ckpt)
+        hparams = {k: v for k, v in flatten_hparams(self.config_tree).items()
+                   if k not in _HPARAM_SKIP}
+        self.logger = Logger(self.run_dir, self.env.num_envs, hparams,
+                             cfg.train.stats_window,
+                             resume_step=self.global_step if in_place else None)
+        if ckpt is not None:
+            self.logger.load_state_dict(ckpt["state"]["logger"])
+
+    def _refuse_used_run_dir(self) -> None:
+        ckpts = self.run_dir / CHECKPOINT_DIR
+        if any(ckpts.glob("step_*.pt")) or (self.run_dir / "episodes.csv").exists():
+            raise FileExistsError(
+                f"{self.run_dir} already holds another run's results (episodes.csv or "
+                f"{CHECKPOINT_DIR}/); choose a new hydra.run.dir, or continue that run with "
+                f"resume={self.run_dir}"
+            )
+
+    # ------------------------------------------------------------------ checkpoints
+    def meta(self) -> dict[str, Any]:
+        return {
+            "algo": self.cfg.algo.name,
+            "obs_dim": self.env.obs_dim,
+            "act_dim": self.env.act_dim,
+            "num_envs": self.env.num_envs,
+            "global_step": self.global_step,
+            "updates": self.updates,
+            "torch": str(torch.__version__),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything a checkpoint holds, declared in this one place."""
+        return {
+            "trainer": {
+                "global_step": self.global_step,
+                "updates": self.updates,
+                "pending_updates": self.pending_updates,
+                "obs": self.obs,
+                "metric_sums": dict(self._acc),
+                "metric_count": self._acc_count,
+            },
+            "learner": self.learner.state_dict(),
+            "env": self.env.state_dict(),
+            "buffer": self.buffer.state_dict() if self.cfg.train.save_buffer else None,
+            "logger": self.logger.state_dict(),
+            "rng": rng_state(self.device),
+        }
+
+    def _resume(self, ckpt: dict[str, Any]) -> None:
+        path = ckpt["path"]
+        check_compatible(ckpt, {k: v for k, v in self.meta().items()
+                                if k in ("algo", "obs_dim", "act_dim", "num_envs")})
+        changed = [k for k in config_differences(ckpt["config"], self.config_tree)
+                   if k not in RESUMABLE_CHANGES]
+        if changed:
+            log.warning("resuming %s with a changed config: %s", path, ", ".join(changed))
+        state = ckpt["state"]
+        parts = [("learner", self.learner), ("env", self.env)]
+        if state.get("buffer") is not None:
+            parts.append(("buffer", self.buffer))
+        else:
+            log.warning("checkpoint %s holds no replay buffer (train.save_buffer=false): the "
+                        "buffer refills to algo.learning_starts before updates resume, so the "
+                        "run will not match an uninterrupted one", path)
+        for name, part in parts:
+            try:
+                part.load_state_dict(state[name])
+            except (KeyError, ValueError, RuntimeError, TypeError) as e:
+                hint = f" (changed config keys: {', '.join(changed)})" if changed else ""
+                raise CheckpointError(f"checkpoint {path}: its {name} state does not fit this "
+                                      f"run{hint}: {type(e).__name__}: {e}") from None
+        try:
+            tr = state["trainer"]
+            self.global_step = int(tr["global_step"])
+            self.updates = int(tr["updates"])
+            self.pending_updates = float(tr["pending_updates"])
+            self.obs = tr["obs"].to(self.device)
+            self._acc = {k: v.to(self.device) for k, v in tr["metric_sums"].items()}
+            self._acc_count = int(tr["metric_count"])
+            set_rng_state(state["rng"])
+        except (KeyError, ValueError, RuntimeError, TypeError, AttributeError) as e:
+            raise CheckpointError(f"checkpoint {path}: incomplete trainer or RNG state "
+                                  f"({type(e).__name__}: {e})") from None
+        self.last_checkpoint = Path(path)
+        if self.global_step >= self.cfg.train.total_steps:
+            raise CheckpointError(f"checkpoint {path} is at step {self.global_step}, "
+                                  f"train.total_steps={self.cfg.train.total_steps}: nothing "
+                                  "left to train; raise train.total_steps to continue")
+        log.info("resumed from %s at step %d", path, self.global_step)
+
+    def save(self) -> Path:
+        """Check for NaN/inf, then write ``checkpoints/step_<global_step>.pt`` atomically."""
+        self._check_finite()
+        self.logger.flush()
+        path = save_checkpoint(checkpoint_path(self.run_dir, self.global_step), self.meta(),
+                               self.config_tree, self.state_dict())
+        self.last_checkpoint = path
+        log.info("checkpoint %s", path)
+        return path
+
+    # ------------------------------------------------------------------ health and logs
+    def _stop(self, what: str) -> None:
+        where = (f"the last good checkpoint is {self.last_checkpoint}" if self.last_checkpoint
+                 else "no checkpoint was written before it")
+        raise NonFiniteError(f"{what} at step {self.global_step}: stopping the run; {where}")
+
+    def _check_finite(self) -> dict[str, float]:
+        """Mean update metrics since the last log (one sync); stop on NaN/inf anywhere."""
+        means: dict[str, float] = {}
+        if self._acc:
+            values = (torch.stack(list(self._acc.values())) / self._acc_count).tolist()
+            means = dict(zip(self._acc, values, strict=True))
+            for k, v in means.items():
+                if not np.isfinite(v):
+                    self._stop(f"non-finite train/{k} ({v})")
+        tensors = _float_tensors(self.learner.state_dict(), "learner")
+        if tensors and not bool(torch.stack([t.isfinite().all() for _, t in tensors]).all()):
+            bad = next(name for name, t in tensors if not bool(t.isfinite().all()))
+            self._stop(f"non-finite values in {bad}")
+        return means
+
+    def _log(self, bar: tqdm, t_start: float, step_start: int) -> None:
+        means = self._check_finite()
+        self._acc, self._acc_count = {}, 0
+        self.logger.flush_episodes()
+        scalars: dict[str, float] = dict(self.logger.rollout_stats())
+        scalars.update({f"train/{k}": v for k, v in means.items()})
+        if self.updates:
+            scalars["train/n_updates"] = float(self.updates)
+        act = self.learner.act_metrics()
+        if act:
+            values = torch.stack([v.float() for v in act.values()]).tolist()
+            scalars.update(zip(act, values, strict=True))
+        elapsed = time.perf_counter() - t_start
+        scalars["time/fps"] = (self.global_step - step_start) / max(elapsed, 1e-9)
+        scalars["time/episodes"] = float(self.logger.episodes)
+        scalars["time/time_elapsed"] = self.logger.wall_time
+        self.logger.log_scalars(self.global_step, scalars)
+        if "rollout/ep_rew_mean" in scalars:
+            bar.set_postfix(ret=f"{scalars['rollout/ep_rew_mean']:.2f}",
+                            success=f"{scalars['rollout/success_rate']:.2f}", refresh=False)
+
+    # ------------------------------------------------------------------ the loop
+    def train(self) -> TrainResult:
+        """Run until ``train.total_steps``; checkpoints at intervals and at the end."""
+        tc, env, buffer, learner = self.cfg.train, self.env, self.buffer, self.learner
+        total, n = tc.total_steps, env.num_envs
+        log_every, ckpt_every = tc.log_interval, tc.checkpoint_interval
+        learning_starts, batch_size = self.cfg.algo.learning_starts, self.cfg.algo.batch_size
+        updates_per_iter = tc.updates_per_step * n
+        # Optional learner hook: reward shaping before storage (Eg-ac's HRLP). Episode
+        # returns in the logs stay the env's own Eq. 35 returns, comparable across learners.
+        transform_reward = getattr(learner, "transform_reward", None)
+        step_start, t_start = self.global_step, time.perf_counter()
+        obs = self.obs
+        bar = tqdm(total=total, initial=self.global_step, unit="step", dynamic_ncols=True,
+                   disable=not tc.progress_bar, desc=self.cfg.algo.name)
+        try:
+            while self.global_step < total:
+                action = learner.act(obs, self.global_step)
+                out = env.step(action)
+                reward = out.reward
+                if transform_reward is not None:
+                    reward = transform_reward(obs, out.final_obs, reward, out.terminated)
+                # The true next state, not the auto-reset one; truncation still bootstraps.
+                buffer.add(obs, action, reward, out.final_obs, out.terminated)
+                done = out.terminated | out.truncated
+                learner.on_episode_end(done)
+                prev = self.global_step
+                self.global_step = step = prev + n
+                self.logger.stage_episodes(step, done, out.episode_return, out.episode_length,
+                                           out.success)
+                self.obs = obs = out.obs
+
+                if buffer.size >= learning_starts:
+                    self.pending_updates += updates_per_iter
+                    k = int(self.pending_updates)
+                    self.pending_updates -= k
+                    for _ in range(k):
+                        metrics = learner.update(buffer.sample(batch_size), step)
+                        for name, value in metrics.items():
+                            acc = self._acc.get(name)
+                            self._acc[name] = value if acc is None else acc + value
+                        self._acc_count += 1
+                    self.updates += k
+
+                bar.update(n)
+                if step // log_every > prev // log_every or step >= total:
+                    self._log(bar, t_start, step_start)
+                if ckpt_every and step // ckpt_every > prev // ckpt_every and step < total:
+                    self.save()
+            self.save()
+        finally:
+            bar.close()
+            self.logger.close()
+        return TrainResult(self.run_dir, self.global_step, self.logger.episodes, self.updates,
+                           self.last_checkpoint, self.logger.rollout_stats())

@@ -1,0 +1,194 @@
+"""The Hydra config and its schema: composition, validation messages, device and threads."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+
+import pytest
+import torch
+from hydra import compose, initialize_config_module
+from hydra.errors import ConfigCompositionException
+from omegaconf import DictConfig, OmegaConf
+
+import egac.config as config_mod
+from egac.config import (
+    ALGOS,
+    Config,
+    ConfigError,
+    algo_choices,
+    resolve_device,
+    resolve_threads,
+    validate,
+)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _hydra() -> Iterator[None]:
+    with initialize_config_module("egac.conf", version_base="1.3"):
+        yield
+
+
+def make(*overrides: str, algo: str | None = "ddpg") -> DictConfig:
+    extra = [f"+algo={algo}"] if algo else []
+    return compose("config", overrides=[*extra, *overrides])
+
+
+def error_text(exc: BaseException) -> str:
+    """An exception's message with its causes (Hydra wraps OmegaConf's errors)."""
+    parts = []
+    while exc is not None:
+        parts.append(str(exc))
+        exc = exc.__cause__ or exc.__context__
+    return "\n".join(parts)
+
+
+def test_algo_yamls_and_registry_agree() -> None:
+    assert set(algo_choices()) == set(ALGOS)
+
+
+@pytest.mark.parametrize("name", sorted(ALGOS))
+def test_every_algo_composes_into_its_schema(name: str) -> None:
+    typed = validate(make(algo=name))
+    assert typed.algo.name == name
+    assert isinstance(typed.algo, ALGOS[name].config)
+
+
+def test_config_yaml_values_are_the_schema_defaults() -> None:
+    """config.yaml spells the defaults out for readers; it must not drift from the schema."""
+    cfg = OmegaConf.to_container(make(algo=None))
+    schema = OmegaConf.to_container(OmegaConf.structured(Config))
+    cfg.pop("algo")
+    schema.pop("algo")
+    assert cfg == schema
+
+
+def test_paper_defaults() -> None:
+    typed = validate(make())
+    assert typed.train.total_steps == 20_000  # N, setting 3
+    assert typed.env.num_envs == 1
+    assert typed.train.updates_per_step == 1.0
+    assert typed.resume is None
+
+
+@pytest.mark.parametrize(("group", "choice", "key", "value"), [
+    ("target", "spiral", "kind", "spiral"),
+    ("target", "planar_arc", "kind", "planar_arc"),
+    ("target", "static", "kind", "static"),
+    ("target", "drift", "kind", "drift"),
+    ("disturbance", "base_sway", "kind", "base_sway"),
+    ("disturbance", "none", "kind", "none"),
+])
+def test_groups_select_their_kind(group: str, choice: str, key: str, value: str) -> None:
+    typed = validate(make(f"{group}={choice}"))
+    assert getattr(getattr(typed, group), key) == value
+
+
+def test_train_without_algo_says_how_to_choose() -> None:
+    with pytest.raises(ConfigError) as e:
+        validate(make(algo=None))
+    msg = str(e.value)
+    assert msg.startswith("algo:")
+    assert "+algo=" in msg
+    for name in ALGOS:
+        assert name in msg
+
+
+@pytest.mark.parametrize(("override", "key"), [
+    ("algo.lr_actor=fast", "algo.lr_actor"),
+    ("algo.batch_size=1.5", "algo.batch_size"),
+    ("train.total_steps=many", "train.total_steps"),
+    ("env.num_envs=[1]", "env.num_envs"),
+    ("seed=abc", "seed"),
+])
+def test_wrong_type_fails_naming_the_key(override: str, key: str) -> None:
+    with pytest.raises(ConfigCompositionException) as e:
+        make(override)
+    assert re.search(rf"full_key: {re.escape(key)}\b", error_text(e.value))
+
+
+@pytest.mark.parametrize("override", ["algo.lr_acter=0.1", "train.totl_steps=5"])
+def test_unknown_key_fails_naming_it(override: str) -> None:
+    with pytest.raises(ConfigCompositionException) as e:
+        make(override)
+    assert override.split("=")[0].split(".")[-1] in error_text(e.value)
+
+
+def test_added_unknown_key_fails_in_validate() -> None:
+    """``+key=`` gets past Hydra into a typed node; validate must not drop it silently."""
+    with pytest.raises(ConfigError, match=r"^algo\.lr_acter: unknown key"):
+        validate(make("+algo.lr_acter=0.1"))
+
+
+@pytest.mark.parametrize(("overrides", "key"), [
+    (["algo.lr_actor=-0.001"], "algo.lr_actor"),
+    (["algo.lr_critic=0"], "algo.lr_critic"),
+    (["algo.gamma=1.5"], "algo.gamma"),
+    (["algo.gamma=-0.1"], "algo.gamma"),
+    (["algo.tau=0"], "algo.tau"),
+    (["algo.dropout=1.0"], "algo.dropout"),
+    (["algo.batch_size=500", "algo.buffer_size=400", "algo.learning_starts=400"],
+     r"algo\.(batch|buffer)_size"),
+    (["algo.learning_starts=20000"], "algo.learning_starts"),
+    (["train.total_steps=0"], "train.total_steps"),
+    (["train.updates_per_step=0"], "train.updates_per_step"),
+    (["train.log_interval=0"], "train.log_interval"),
+    (["train.checkpoint_interval=-1"], "train.checkpoint_interval"),
+    (["env.num_envs=0"], "env.num_envs"),
+    (["env.max_episode_steps=0"], "env.max_episode_steps"),
+    (["target.kind=wobble"], "target.kind"),
+    (["disturbance.kind=storm"], "disturbance.kind"),
+    (["seed=-1"], "seed"),
+    (["threads=-2"], "threads"),
+    (["device=gpu"], "device"),
+])
+def test_out_of_range_value_fails_naming_the_key(overrides: list[str], key: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        validate(make(*overrides))
+    assert re.match(rf"{key}: ", str(e.value)), str(e.value)
+
+
+@pytest.mark.parametrize("name", sorted(ALGOS))
+def test_out_of_range_checks_cover_every_algo(name: str) -> None:
+    with pytest.raises(ConfigError, match=r"^algo\.gamma: "):
+        validate(make("algo.gamma=2", algo=name))
+
+
+def test_resolve_device_cpu_and_auto(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert resolve_device("cpu") == torch.device("cpu")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert resolve_device("auto") == torch.device("cpu")
+
+
+@pytest.mark.parametrize("spec", ["cuda", "cuda:1"])
+def test_cuda_without_a_gpu_is_a_clear_error(monkeypatch: pytest.MonkeyPatch,
+                                             spec: str) -> None:
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(ConfigError, match=r"^device: .*device=cpu"):
+        resolve_device(spec)
+
+
+def test_cuda_index_beyond_the_visible_devices(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+    with pytest.raises(ConfigError, match=r"^device: 'cuda:3'.*only 1 CUDA device"):
+        resolve_device("cuda:3")
+    assert resolve_device("cuda:0") == torch.device("cuda:0")
+
+
+def test_resolve_threads(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert resolve_threads(3) == 3
+    monkeypatch.setenv("OMP_NUM_THREADS", "2")
+    assert resolve_threads(0) == 2
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    assert resolve_threads(0) >= 1
+
+
+def test_schema_classes_pickle_by_reference() -> None:
+    """Launchers (joblib, submitit) pickle the composed config, schema types included."""
+    import pickle
+
+    cfg = make()
+    again = pickle.loads(pickle.dumps(cfg))
+    assert OmegaConf.get_type(again.algo) is OmegaConf.get_type(cfg.algo)
+    assert OmegaConf.get_type(cfg.algo).__module__ == config_mod.__name__

@@ -1,0 +1,347 @@
+"""``python -m egac.train`` end to end: CLI messages, outputs, sweeps, checkpoints, resume."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+from hydra import compose, initialize_config_module
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from egac.checkpoint import (
+    CheckpointError,
+    latest_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
+from egac.config import ConfigError, validate
+from egac.logger import EPISODE_COLUMNS
+from egac.trainer import NonFiniteError, Trainer
+
+# Small networks and short episodes: a run of a few hundred steps finishes episodes,
+# updates, logs and checkpoints in a few seconds on one core.
+TINY = [
+    "device=cpu",
+    "threads=1",
+    "train.progress_bar=false",
+    "train.total_steps=400",
+    "train.log_interval=50",
+    "train.checkpoint_interval=200",
+    "env.max_episode_steps=40",
+    "algo.actor_hidden=[32,32,32]",
+    "algo.critic_state_hidden=[32]",
+    "algo.critic_action_hidden=[32]",
+    "algo.critic_joint_hidden=[32]",
+    "algo.batch_size=32",
+    "algo.learning_starts=64",
+    "algo.buffer_size=1000",
+]
+# Two envs, a fractional UTD and dropout: resume must restore the batched env, the update
+# accumulator and the global RNG that dropout draws from.
+RESUME = [*TINY, "env.num_envs=2", "train.updates_per_step=0.75", "train.save_buffer=true",
+          "algo.dropout=0.5"]
+SB3_TAGS = {"rollout/ep_rew_mean", "rollout/ep_len_mean", "rollout/success_rate",
+            "train/critic_loss", "train/actor_loss", "time/fps"}
+
+
+def _cli_env() -> dict[str, str]:
+    return {**os.environ, "HYDRA_FULL_ERROR": "0", "OMP_NUM_THREADS": "1"}
+
+
+def train_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "egac.train", *args], cwd=cwd, env=_cli_env(),
+                          capture_output=True, text=True, timeout=300)
+
+
+def train_cli_parallel(calls: dict[str, tuple[str, ...]], cwd: Path
+                       ) -> dict[str, subprocess.CompletedProcess[str]]:
+    """Run several short invocations at once (most of each is interpreter start-up)."""
+    procs = {name: subprocess.Popen([sys.executable, "-m", "egac.train", *args], cwd=cwd,
+                                    env=_cli_env(), stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+             for name, args in calls.items()}
+    done = {}
+    for name, p in procs.items():
+        out, err = p.communicate(timeout=300)
+        done[name] = subprocess.CompletedProcess(p.args, p.returncode, out, err)
+    return done
+
+
+def scalars(run_dir: Path) -> dict[str, dict[int, float]]:
+    ea = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+    ea.Reload()
+    return {tag: {e.step: e.value for e in ea.Scalars(tag)} for tag in ea.Tags()["scalars"]}
+
+
+@pytest.fixture(scope="module")
+def ddpg_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One uninterrupted run, checkpointing at 200 and 400 (with the buffer)."""
+    root = tmp_path_factory.mktemp("ddpg")
+    proc = train_cli("+algo=ddpg", *RESUME, f"hydra.run.dir={root / 'run'}", cwd=root)
+    assert proc.returncode == 0, proc.stderr
+    return root / "run"
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> Iterator[None]:
+    """In-process runs use one thread, like the CLI runs they are compared with."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture
+def hydra_compose() -> Iterator[None]:
+    with initialize_config_module("egac.conf", version_base="1.3"):
+        yield
+
+
+# --------------------------------------------------------------------------- CLI
+@pytest.fixture(scope="module")
+def cli(tmp_path_factory: pytest.TempPathFactory
+        ) -> tuple[Path, dict[str, subprocess.CompletedProcess[str]]]:
+    """The invocations that stop before training, run side by side."""
+    cwd = tmp_path_factory.mktemp("cli")
+    calls = {
+        "no_algo": ("hydra.run.dir=no_algo",),
+        "cfg_job": ("+algo=sac", "--cfg", "job"),
+        "help": ("--help",),
+        "bad_value": ("+algo=ddpg", "algo.gamma=1.5", "hydra.run.dir=bad_value"),
+    }
+    return cwd, train_cli_parallel(calls, cwd)
+
+
+def test_train_without_algo_says_how_to_choose(cli) -> None:  # type: ignore[no-untyped-def]
+    proc = cli[1]["no_algo"]
+    assert proc.returncode == 2
+    assert "+algo=<name>" in proc.stderr
+    assert "ddpg" in proc.stderr and "sac" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_cfg_job_and_help_work(cli) -> None:  # type: ignore[no-untyped-def]
+    cwd, runs = cli
+    job, helped = runs["cfg_job"], runs["help"]
+    assert job.returncode == 0, job.stderr
+    assert "ent_coef: auto" in job.stdout and "name: sac" in job.stdout
+    assert "total_steps: 20000" in job.stdout
+    assert helped.returncode == 0, helped.stderr
+    assert "+algo=<name>" in helped.stdout
+    assert "algo: ddpg, egac, sac" in helped.stdout  # the group's choices, not the schema nodes
+    assert "_schema" not in helped.stdout
+    assert "algo: ???" in helped.stdout  # the config shown without a learner chosen
+    assert not (cwd / "outputs").exists()
+
+
+def test_bad_value_stops_before_training_naming_the_key(cli) -> None:  # type: ignore[no-untyped-def]
+    cwd, runs = cli
+    proc = runs["bad_value"]
+    assert proc.returncode == 2
+    assert "algo.gamma: must be in [0, 1], got 1.5" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (cwd / "bad_value" / "episodes.csv").exists()
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_cuda_without_gpu_stops_with_a_clear_message(tmp_path: Path,
+                                                     hydra_compose: None) -> None:
+    cfg = validate(compose("config", overrides=["+algo=ddpg", *TINY, "device=cuda"]))
+    with pytest.raises(ConfigError, match=re.escape("device: 'cuda' was asked for but")):
+        Trainer(cfg, tmp_path)
+    assert not any(tmp_path.iterdir())
+
+
+# --------------------------------------------------------------------------- outputs
+def test_run_writes_sb3_scalars_hparams_episodes_and_checkpoints(ddpg_run: Path) -> None:
+    tags = scalars(ddpg_run)
+    assert tags.keys() >= SB3_TAGS
+    assert max(tags["train/critic_loss"]) == 400
+    assert min(tags["time/fps"].values()) > 0
+    ea = EventAccumulator(str(ddpg_run))
+    ea.Reload()
+    hp = ea.PluginTagToContent("hparams")
+    assert "_hparams_/session_start_info" in hp
+    assert b"algo.lr_actor" in hp["_hparams_/session_start_info"]
+
+    episodes = pd.read_csv(ddpg_run / "episodes.csv")
+    assert tuple(episodes.columns) == EPISODE_COLUMNS
+    assert len(episodes) == 400 // 40  # two envs, truncated at 40 steps, no successes
+    assert (episodes["length"] <= 40).all()
+    assert episodes["episode"].tolist() == list(range(len(episodes)))
+    assert set(episodes["env"]) == {0, 1}
+    assert episodes["step"].is_monotonic_increasing
+
+    ckpts = sorted(p.name for p in (ddpg_run / "checkpoints").iterdir())
+    assert ckpts == ["step_000000200.pt", "step_000000400.pt"]  # no temp files left
+    assert latest_checkpoint(ddpg_run).name == "step_000000400.pt"
+    assert (ddpg_run / ".hydra" / "config.yaml").exists()
+
+
+def test_multirun_names_run_dirs_from_the_overrides(tmp_path: Path) -> None:
+    settings = [o for o in TINY if not o.startswith(("train.total_steps", "train.checkpoint"))]
+    settings += ["train.total_steps=100", "train.checkpoint_interval=0"]
+    # The test's speed-ups stay out of the names too (a name is limited to 255 bytes).
+    hidden = ",".join(o.split("=")[0] for o in settings)
+    proc = train_cli("-m", "+algo=sac", "seed=0,1", *settings, "hydra.sweep.dir=sweep",
+                     f"hydra.job.config.override_dirname.exclude_keys=[{hidden}]", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    expected = ["+algo=sac,seed=0", "+algo=sac,seed=1"]
+    assert sorted(p.name for p in (tmp_path / "sweep").iterdir() if p.is_dir()) == expected
+    for name in expected:
+        run = tmp_path / "sweep" / name
+        assert "train/ent_coef" in scalars(run)
+        assert (run / "checkpoints" / "step_000000100.pt").exists()
+        assert (run / "episodes.csv").exists()
+
+
+def test_fresh_run_refuses_a_used_run_dir(ddpg_run: Path, hydra_compose: None) -> None:
+    before = {p: p.stat().st_mtime_ns for p in ddpg_run.rglob("*") if p.is_file()}
+    cfg = validate(compose("config", overrides=["+algo=ddpg", *RESUME]))
+    with pytest.raises(FileExistsError, match="already holds another run's results"):
+        Trainer(cfg, ddpg_run)
+    assert {p: p.stat().st_mtime_ns for p in ddpg_run.rglob("*") if p.is_file()} == before
+
+
+# --------------------------------------------------------------------------- resume
+def test_resumed_run_matches_the_uninterrupted_one(ddpg_run: Path, tmp_path: Path) -> None:
+    ckpt = ddpg_run / "checkpoints" / "step_000000200.pt"
+    proc = train_cli("+algo=ddpg", *RESUME, f"resume={ckpt}", f"hydra.run.dir={tmp_path}/b",
+                     cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    full, resumed = scalars(ddpg_run), scalars(tmp_path / "b")
+    compared = 0
+    for tag, series in resumed.items():
+        if tag.startswith("time/") and tag != "time/episodes":
+            continue
+        assert min(series) > 200
+        for step, value in series.items():
+            assert value == full[tag][step], (tag, step)
+            compared += 1
+    assert compared > 20 and resumed.keys() >= SB3_TAGS - {"time/fps"}
+
+    a = pd.read_csv(ddpg_run / "episodes.csv").drop(columns="wall_time")
+    b = pd.read_csv(tmp_path / "b" / "episodes.csv").drop(columns="wall_time")
+    pd.testing.assert_frame_equal(a[a.step > 200].reset_index(drop=True), b)
+
+    end_a = load_checkpoint(ddpg_run / "checkpoints" / "step_000000400.pt")["state"]
+    end_b = load_checkpoint(tmp_path / "b")["state"]
+    for k, v in end_a["learner"]["actor"].items():
+        assert torch.equal(v, end_b["learner"]["actor"][k]), k
+    assert torch.equal(end_a["rng"]["torch"], end_b["rng"]["torch"])
+
+
+def test_resume_into_its_own_run_dir_continues_the_tables(ddpg_run: Path, tmp_path: Path,
+                                                          hydra_compose: None) -> None:
+    import shutil
+
+    run = tmp_path / "copy"
+    shutil.copytree(ddpg_run, run)
+    cfg = validate(compose("config", overrides=[
+        "+algo=ddpg", *RESUME, f"resume={run / 'checkpoints' / 'step_000000200.pt'}"]))
+    Trainer(cfg, run).train()
+    a = pd.read_csv(ddpg_run / "episodes.csv").drop(columns="wall_time")
+    b = pd.read_csv(run / "episodes.csv").drop(columns="wall_time")
+    pd.testing.assert_frame_equal(a, b)  # rows after 200 rewritten once, not duplicated
+    # TensorBoard shows one continuous curve: the stopped run's events after 200 are purged.
+    full, continued = scalars(ddpg_run), scalars(run)
+    for tag in SB3_TAGS - {"time/fps"}:
+        assert continued[tag] == full[tag], tag
+
+
+def test_missing_truncated_and_mismatched_checkpoints(ddpg_run: Path, tmp_path: Path,
+                                                      hydra_compose: None) -> None:
+    good = ddpg_run / "checkpoints" / "step_000000200.pt"
+    with pytest.raises(CheckpointError, match="no such file"):
+        load_checkpoint(tmp_path / "nope.pt")
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(CheckpointError, match=re.escape(
+            f"checkpoint {cut}: file is truncated or not a torch checkpoint")):
+        load_checkpoint(cut)
+    junk = tmp_path / "junk.pt"
+    junk.write_text("not a checkpoint")
+    with pytest.raises(CheckpointError, match="file is truncated or not a torch checkpoint"):
+        load_checkpoint(junk)
+    with pytest.raises(CheckpointError, match="holds no step_"):
+        load_checkpoint(tmp_path)
+
+    def trainer(*overrides: str) -> Trainer:
+        cfg = validate(compose("config", overrides=[*RESUME, f"resume={good}", *overrides]))
+        return Trainer(cfg, tmp_path / "new")
+
+    with pytest.raises(CheckpointError, match=re.escape(
+            f"checkpoint {good} was written for algo=ddpg, this run is algo=sac")):
+        trainer("+algo=sac")
+    with pytest.raises(CheckpointError, match=re.escape(
+            "written for env.num_envs=2, this run is env.num_envs=3")):
+        trainer("+algo=ddpg", "env.num_envs=3")
+    with pytest.raises(CheckpointError, match=re.escape(
+            "learner state does not fit this run (changed config keys: algo.actor_hidden)")):
+        trainer("+algo=ddpg", "algo.actor_hidden=[16,16,16]")
+    with pytest.raises(CheckpointError, match="nothing left to train"):
+        trainer("+algo=ddpg", "train.total_steps=200")
+
+
+class _Payload:
+    """Anything but tensors and plain containers."""
+
+
+def test_checkpoints_load_without_unpickling_code(tmp_path: Path) -> None:
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "egac-checkpoint", "version": 1, "meta": {}, "config": {},
+                "state": {"x": _Payload()}}, evil)
+    with pytest.raises(CheckpointError, match="refusing to unpickle"):
+        load_checkpoint(evil)
+
+
+def test_checkpoint_writes_are_atomic(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "step_000000001.pt"
+    save_checkpoint(path, {"algo": "ddpg"}, {}, {"w": torch.ones(3)})
+    before = path.read_bytes()
+
+    def crash(obj: object, f: object) -> None:
+        f.write(b"half a checkpoint")  # type: ignore[attr-defined]
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", crash)
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint(path, {"algo": "ddpg"}, {}, {"w": torch.zeros(3)})
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]
+
+
+# --------------------------------------------------------------------------- divergence
+@pytest.mark.parametrize("poison", ["loss", "parameter"])
+def test_non_finite_stops_the_run_and_keeps_the_last_good_checkpoint(
+        tmp_path: Path, hydra_compose: None, poison: str) -> None:
+    cfg = validate(compose("config", overrides=["+algo=ddpg", *TINY, "train.total_steps=300",
+                                                "train.checkpoint_interval=100"]))
+    trainer = Trainer(cfg, tmp_path)
+    update = trainer.learner.update
+
+    def diverging(batch, step):  # type: ignore[no-untyped-def]
+        metrics = update(batch, step)
+        if poison == "loss" and step > 130:
+            metrics["critic_loss"] = torch.tensor(float("nan"))
+        if poison == "parameter" and step == 150:  # after this update's (finite) losses
+            with torch.no_grad():
+                next(trainer.learner.actor.parameters()).fill_(float("inf"))
+        return metrics
+
+    trainer.learner.update = diverging
+    with pytest.raises(NonFiniteError) as e:
+        trainer.train()
+    what = "train/critic_loss" if poison == "loss" else "learner.actor."
+    assert what in str(e.value) and "at step 150" in str(e.value)
+    assert "step_000000100.pt" in str(e.value)
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["step_000000100.pt"]
+    load_checkpoint(tmp_path / "checkpoints" / "step_000000100.pt")  # still readable
+    assert (tmp_path / "episodes.csv").exists()
