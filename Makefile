@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	# Install a CPU torch only where no torch is present: a CUDA torch already
 	# installed (e.g. on a GPU box) is kept, and pip never pulls the multi-GB CUDA wheel.
 	$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q $(TORCH_SPEC)
-	$(PY) -m pip install -q -e ".[dev,launchers,figures]"
+	$(PY) -m pip install -q -e ".[dev,launchers,ray,figures]"
 	touch $(STAMP)
 
 train: $(STAMP)

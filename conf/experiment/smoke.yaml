@@ -1,0 +1,15 @@
+# @package _global_
+# Tiny budgets and networks: checks that a pipeline (sweep, launcher, notebook) runs end to
+# end in seconds. Numbers from it mean nothing.
+#   python -m egac.train +algo=egac +experiment=smoke
+train:
+  total_steps: 200
+  log_interval: 50
+  checkpoint_interval: 0
+  progress_bar: false
+algo:
+  learning_starts: 100
+  actor_hidden: [16, 16, 16]
+  critic_state_hidden: [16, 16]
+  critic_action_hidden: [16, 16]
+  critic_joint_hidden: [16]
