@@ -7,6 +7,8 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 # The CPU wheel; pip takes it from the local wheel cache where there is one.
 TORCH_SPEC ?= torch==2.13.0
+# `make train` is a short run; the paper trains N = 20000 steps (make train TRAIN_STEPS=20000).
+TRAIN_STEPS ?= 2000
 
 .PHONY: venv train test lint bench clean
 venv: $(STAMP)
@@ -21,7 +23,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 train: $(STAMP)
-	$(PY) -m egac.train +algo=egac $(ARGS)
+	$(PY) -m egac.train +algo=egac train.total_steps=$(TRAIN_STEPS) $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest $(ARGS)
