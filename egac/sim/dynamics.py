@@ -266,5 +266,9 @@ def physics_substeps(
 
 
 def soa(x: Tensor) -> Tensor:
-    """``x (n, k)`` copied into (k, n) storage and returned as an (n, k) view."""
-    return x.T.contiguous().T
+    """``x (n, k)`` copied into (k, n) storage and returned as an (n, k) view.
+
+    ``clone`` rather than ``contiguous``: the latter keeps a view whose size-1 dimension has
+    other strides, and a compiled step would then recompile on the next call.
+    """
+    return x.T.clone(memory_format=torch.contiguous_format).T

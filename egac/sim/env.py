@@ -92,7 +92,8 @@ class ARAEnv:
         env_cfg.validate()
         target_cfg.validate()
         disturbance_cfg.validate()
-        self.device = torch.device(device)
+        # Resolved through a tensor so "cuda" becomes "cuda:0", as tensors report it.
+        self.device = torch.empty(0, device=device).device
         self.dtype = dtype
         self.num_envs = n = int(env_cfg.num_envs)
         self.action_bound = float(env_cfg.action_bound)
@@ -232,7 +233,8 @@ class ARAEnv:
         terminated = success & self._terminate
         truncated = (steps >= self._max_steps) & ~terminated
         final_obs = _obs_soa(p_a, v_a, p_t)
-        return t, steps, ep_return + reward, final_obs, reward, terminated, truncated, success, error
+        ep_return = ep_return + reward
+        return t, steps, ep_return, final_obs, reward, terminated, truncated, success, error
 
     def _reset_masked(self, done, q, qd, t, steps, ep_return, tparams, sparams, episode,
                       final_obs):
