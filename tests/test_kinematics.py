@@ -99,3 +99,12 @@ def test_jacobian_matches_autograd():
     for i in range(q.shape[0]):
         ref = torch.autograd.functional.jacobian(lambda x: kin.fk(kin.full_joints(x)), q[i])
         torch.testing.assert_close(jac[i], ref)
+
+
+def test_ee_state_is_fk_and_jacobian_times_joint_velocity():
+    g = torch.Generator().manual_seed(3)
+    q = torch.randn(50, 3, generator=g, dtype=torch.float64)
+    qd = torch.randn(50, 3, generator=g, dtype=torch.float64)
+    p, v = kin.ee_state(q, qd)
+    torch.testing.assert_close(p, kin.fk(kin.full_joints(q)))
+    torch.testing.assert_close(v, (kin.jacobian(q) @ qd.unsqueeze(-1)).squeeze(-1))

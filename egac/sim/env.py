@@ -170,8 +170,7 @@ class ARAEnv:
         return p_t - d, self._g_nominal - dd
 
     def _observe(self, q: Tensor, qd: Tensor, tparams: Tensor, sparams: Tensor, t: Tensor):
-        p_a, jac = kin.point_jacobian(q, kin.L2, kin.L3)
-        v_a = (jac @ qd.unsqueeze(-1)).squeeze(-1)
+        p_a, v_a = kin.ee_state(q, qd)
         p_t, _ = self._target_and_gravity(tparams, sparams, t)
         return p_a, v_a, p_t
 
@@ -203,20 +202,29 @@ class ARAEnv:
         return action.to(self.dtype)
 
     def _pre(self, q, qd, t, tparams, sparams, action):
-        """Action → joint targets (IK) and the apparent gravity held over the step."""
+        """Action → joint targets (IK) and the apparent gravity held over the step.
+
+        Works coordinate by coordinate and returns (n, 3) views of (3, n) storage, so the
+        compiled form is a single vectorised loop (see :func:`egac.sim.dynamics.soa`).
+        """
         a = action.clamp(-self.action_bound, self.action_bound)
-        if self._delta:
-            p_cmd = kin.ee_position(q) + a
-        else:
+        q1, q2, q3 = q.unbind(-1)
+        ax, ay, az = a.unbind(-1)
+        px, py, pz = kin.ee_position_components(q1, q2, q3)
+        if not self._delta:
             # Eq. 2 read literally: a is an end-effector acceleration over one period.
-            p_a, jac = kin.point_jacobian(q, kin.L2, kin.L3)
-            v_a = (jac @ qd.unsqueeze(-1)).squeeze(-1)
+            _, jac = kin.point_jacobian(q, kin.L2, kin.L3)
+            vx, vy, vz = (jac @ qd.unsqueeze(-1)).squeeze(-1).unbind(-1)
             dt = self.control_dt
-            p_cmd = p_a + v_a * dt + 0.5 * dt * dt * a
-        q_target = kin.ik(p_cmd, theta1_fallback=q[:, 0])[0][:, :3]
+            px, py, pz = px + vx * dt, py + vy * dt, pz + vz * dt
+            ax, ay, az = 0.5 * dt * dt * ax, 0.5 * dt * dt * ay, 0.5 * dt * dt * az
+        t1, t2, t3, _ = kin.ik_components(px + ax, py + ay, pz + az, theta1_fallback=q1)
+        q_target = torch.stack((t1, t2, t3), 0).T
         # The base acceleration is held over the control step (evaluated at its middle).
+        if not self.sway.enabled:
+            return q_target, None
         _, g_vec = self._target_and_gravity(tparams, sparams, t + 0.5 * self.control_dt)
-        return soa(q_target), (None if g_vec is None else soa(g_vec))
+        return q_target, soa(g_vec)
 
     def _physics(self, q, qd, q_target, g_vec):
         return physics_substeps(q, qd, q_target, g_vec, self.params, self._h, self._substeps,
@@ -234,7 +242,11 @@ class ARAEnv:
         truncated = (steps >= self._max_steps) & ~terminated
         final_obs = _obs_soa(p_a, v_a, p_t)
         ep_return = ep_return + reward
-        return t, steps, ep_return, final_obs, reward, terminated, truncated, success, error
+        # Separate copies for the state (reset in place below) and for StepOutput; made here
+        # so that the compiled step writes them in its one fused loop.
+        state = (t, steps.clone(), ep_return.clone(), final_obs.clone())
+        out = (final_obs, reward, terminated, truncated, success, ep_return, steps, error)
+        return state, out
 
     def _reset_masked(self, done, q, qd, t, steps, ep_return, tparams, sparams, episode,
                       final_obs):
@@ -260,13 +272,14 @@ class ARAEnv:
 
         Episodes end every few to 256 steps, so sampling fresh starts for only those envs
         costs a small fraction of sampling them for all; on CPU the index lookup is no
-        device sync.
+        device sync. ``final_obs`` here is the post step's copy; it becomes ``obs``.
         """
         state = (q, qd, t, steps, ep_return, tparams, sparams, episode)
         idx = done.nonzero().squeeze(-1)
         if idx.numel() == 0:
             return state, final_obs
-        q, qd, t, steps, ep_return, tparams, sparams, episode = (x.clone() for x in state)
+        # Every tensor here is this step's own (the post step made fresh copies) or the
+        # env's internal state, so the reset writes in place.
         episode[idx] += 1
         q0, tp, sp = self._initial(episode[idx], self._env_ids[idx])
         q[idx] = q0
@@ -276,7 +289,7 @@ class ARAEnv:
         ep_return[idx] = 0.0
         tparams[idx] = tp
         sparams[idx] = sp
-        obs = final_obs.clone()
+        obs = final_obs
         obs[idx] = torch.cat(self._observe(q0, qd[idx], tp, sp, t[idx]), -1)
         return (q, qd, t, steps, ep_return, tparams, sparams, episode), obs
 
@@ -291,16 +304,17 @@ class ARAEnv:
         q, qd, t, steps, ep_return, tparams, sparams, episode = self._state()
         q_target, g_vec = self._pre_fn(q, qd, t, tparams, sparams, a)
         q, qd = self._physics_fn(q, qd, q_target, g_vec)
-        t, steps, ep_ret, final_obs, reward, terminated, truncated, success, error = (
-            self._post_fn(q, qd, t, steps, ep_return, tparams, sparams))
+        (t, steps, ep_return, obs), out = self._post_fn(q, qd, t, steps, ep_return, tparams,
+                                                        sparams)
+        final_obs, reward, terminated, truncated, success, ep_ret, ep_len, error = out
         done = terminated | truncated
-        new, obs = self._reset(done, q, qd, t, steps, ep_ret, tparams, sparams, episode,
-                               final_obs)
+        new, obs = self._reset(done, q, qd, t, steps, ep_return, tparams, sparams, episode,
+                               obs)
         for k, v in zip(self._STATE, new, strict=True):
             setattr(self, k, v)
         return StepOutput(obs=obs, reward=reward, terminated=terminated, truncated=truncated,
                           final_obs=final_obs, success=success, episode_return=ep_ret,
-                          episode_length=steps, error=error)
+                          episode_length=ep_len, error=error)
 
     # ---------------------------------------------------------- checkpointing
     def state_dict(self) -> dict:

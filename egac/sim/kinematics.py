@@ -147,7 +147,22 @@ def ik(
         ``(theta, reachable)``: joint angles ``(..., 5)`` that reach the projection of ``p``
         into the reachable shell (never NaN), and the reachability mask ``(...,)``.
     """
-    px, py, pz, reachable = _project_components(*p.unbind(-1), l2, l3, SHELL_MARGIN)
+    theta1, theta2, theta3, reachable = ik_components(*p.unbind(-1), l2, l3, theta1_fallback)
+    theta4 = -(theta2 + theta3)
+    theta = torch.stack((theta1, theta2, theta3, theta4, torch.zeros_like(theta1)), -1)
+    return theta, reachable
+
+
+def ik_components(
+    px: Tensor, py: Tensor, pz: Tensor, l2: float = L2, l3: float = L3,
+    theta1_fallback: Tensor | None = None,
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`ik` on separate coordinate tensors, returning ``(θ1, θ2, θ3, reachable)``.
+
+    The simulator's step calls this form: with no stacked intermediates, a compiled step
+    reads and writes every coordinate contiguously and stays one vectorised loop.
+    """
+    px, py, pz, reachable = _project_components(px, py, pz, l2, l3, SHELL_MARGIN)
     rho2 = px * px + py * py
     on_axis = rho2 < AXIS_EPS * AXIS_EPS
     rho = rho2.clamp_min(1e-18).sqrt()
@@ -156,15 +171,20 @@ def ik(
     theta1 = torch.where(  # Eq. 17
         on_axis, fallback, torch.atan2(torch.where(on_axis, 0.0, py), torch.where(on_axis, 1.0, px))
     )
-    reachable = reachable & ~on_axis
     c3 = (rho2 + pz * pz - l2 * l2 - l3 * l3) / (2.0 * l2 * l3)  # Eq. 19
     c3 = c3.clamp(-1.0, 1.0)
     s3 = torch.sqrt((1.0 - c3 * c3).clamp_min(0.0))  # positive root: elbow branch
     theta3 = torch.atan2(s3, c3)
     theta2 = -torch.atan2(pz, rho) - torch.atan2(l3 * s3, l2 + l3 * c3)
-    theta4 = -(theta2 + theta3)
-    theta = torch.stack((theta1, theta2, theta3, theta4, torch.zeros_like(theta1)), -1)
-    return theta, reachable
+    return theta1, theta2, theta3, reachable & ~on_axis
+
+
+def ee_position_components(q1: Tensor, q2: Tensor, q3: Tensor, l2: float = L2,
+                           l3: float = L3) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`ee_position` on separate joint tensors: ``(px, py, pz)``."""
+    rho = l2 * torch.cos(q2) + l3 * torch.cos(q2 + q3)
+    z = -l2 * torch.sin(q2) - l3 * torch.sin(q2 + q3)
+    return rho * torch.cos(q1), rho * torch.sin(q1), z
 
 
 def point_jacobian(q: Tensor, a: float, r: float) -> tuple[Tensor, Tensor]:
@@ -199,10 +219,28 @@ def point_jacobian(q: Tensor, a: float, r: float) -> tuple[Tensor, Tensor]:
 
 def ee_position(q: Tensor, l2: float = L2, l3: float = L3) -> Tensor:
     """End-effector position ``(..., 3)`` from ``q = (θ1, θ2, θ3)`` (Eq. 16 under setting 9)."""
+    return torch.stack(ee_position_components(*q.unbind(-1), l2, l3), -1)
+
+
+def ee_state(q: Tensor, qd: Tensor, l2: float = L2, l3: float = L3) -> tuple[Tensor, Tensor]:
+    """End-effector position and velocity ṗ = J q̇, each ``(n, 3)`` (views of (3, n) storage).
+
+    Written out per coordinate (no batched matmul, no stacked intermediates) because the
+    simulator calls it in its compiled step.
+    """
     q1, q2, q3 = q.unbind(-1)
-    rho = l2 * torch.cos(q2) + l3 * torch.cos(q2 + q3)
-    z = -l2 * torch.sin(q2) - l3 * torch.sin(q2 + q3)
-    return torch.stack((rho * torch.cos(q1), rho * torch.sin(q1), z), -1)
+    w1, w2, w3 = qd.unbind(-1)
+    c1, s1 = torch.cos(q1), torch.sin(q1)
+    c2, s2 = torch.cos(q2), torch.sin(q2)
+    c23, s23 = torch.cos(q2 + q3), torch.sin(q2 + q3)
+    rho = l2 * c2 + l3 * c23
+    z = -l2 * s2 - l3 * s23
+    w23 = w2 + w3
+    rho_dot = -l2 * s2 * w2 - l3 * s23 * w23
+    z_dot = -l2 * c2 * w2 - l3 * c23 * w23
+    p = torch.stack((rho * c1, rho * s1, z), 0).T
+    v = torch.stack((rho_dot * c1 - rho * s1 * w1, rho_dot * s1 + rho * c1 * w1, z_dot), 0).T
+    return p, v
 
 
 def jacobian(q: Tensor, l2: float = L2, l3: float = L3) -> Tensor:

@@ -31,14 +31,20 @@ def _scale(u: Tensor, lo: float, hi: float) -> Tensor:
     return lo + (hi - lo) * u
 
 
-def sample_region(cfg: TargetConfig, u: Tensor) -> Tensor:
-    """Points uniform in (radius, azimuth, sin elevation) of the target region, ``(n, 3)``,
-    from uniforms ``u`` ``(n, 3)`` in [0, 1)."""
+def _spherical(cfg: TargetConfig, u: Tensor) -> Tensor:
+    """(radius, azimuth, elevation) uniform in radius, azimuth and sin elevation, ``(n, 3)``."""
     r = _scale(u[:, 0], *cfg.radius_range)
     az = _scale(u[:, 1], *(math.radians(a) for a in cfg.azimuth_range))
     sin_el = _scale(u[:, 2], *(math.sin(math.radians(e)) for e in cfg.elevation_range))
-    cos_el = torch.sqrt(1.0 - sin_el * sin_el)
-    return torch.stack((r * cos_el * torch.cos(az), r * cos_el * torch.sin(az), r * sin_el), -1)
+    return torch.stack((r, az, torch.asin(sin_el)), -1)
+
+
+def sample_region(cfg: TargetConfig, u: Tensor) -> Tensor:
+    """Points uniform in (radius, azimuth, sin elevation) of the target region, ``(n, 3)``,
+    from uniforms ``u`` ``(n, 3)`` in [0, 1)."""
+    r, az, el = _spherical(cfg, u).unbind(-1)
+    return torch.stack((r * torch.cos(el) * torch.cos(az), r * torch.cos(el) * torch.sin(az),
+                        r * torch.sin(el)), -1)
 
 
 class Target:
@@ -60,13 +66,14 @@ class Target:
 
     def sample(self, u: Tensor) -> Tensor:
         """Per-env parameters at reset, ``(n, num_params)``, from uniforms ``(n, num_uniforms)``."""
-        if self.kind in ("drift", "static"):
-            c = sample_region(self.cfg, u[:, :3])
-            if self.kind == "static":
-                return c
+        if self.kind == "static":
+            return sample_region(self.cfg, u[:, :3])
+        if self.kind == "drift":
+            # (radius, azimuth, elevation) of the start, then ω and phase per coordinate.
+            r, az, el = _spherical(self.cfg, u[:, :3]).unbind(-1)
             omega = _scale(u[:, 3:6], 0.3, 1.0)
             phase = _scale(u[:, 6:9], 0.0, 2 * math.pi)
-            return torch.cat((c, omega, phase), -1)
+            return torch.cat((torch.stack((r, az, el), -1), omega, phase), -1)
         # Experiment trajectories are deterministic: the parameters are the centre.
         c = torch.tensor(self.center, device=u.device, dtype=u.dtype)
         return c.expand(u.shape[0], 3)
@@ -81,9 +88,7 @@ class Target:
             # Drift in spherical coordinates (radius, azimuth, elevation), each a sinusoid
             # of peak speed `speed` clamped to the region, so targets stay reachable.
             omega, phase = params[:, 3:6], params[:, 6:9]
-            r0 = c.norm(dim=-1)
-            az0 = torch.atan2(c[:, 1], c[:, 0])
-            el0 = torch.asin((c[:, 2] / r0).clamp(-1.0, 1.0))
+            r0, az0, el0 = params[:, 0], params[:, 1], params[:, 2]
             wave = (cfg.speed / omega) * (torch.sin(omega * t[:, None] + phase) - torch.sin(phase))
             r = (r0 + wave[:, 0]).clamp(*cfg.radius_range)
             az = (az0 + wave[:, 1] / r0).clamp(*(math.radians(a) for a in cfg.azimuth_range))
