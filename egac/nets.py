@@ -61,14 +61,16 @@ class Actor(nn.Module):
         hidden: Sequence[int] = (256, 256, 256),
         dropout: float = 0.5,
         action_bound: float = 0.05,
+        obs_scale: float = 1.0,
     ) -> None:
         super().__init__()
         self.action_bound = float(action_bound)
+        self.obs_scale = float(obs_scale)
         self.trunk = mlp(obs_dim, hidden, dropout)
         self.head = nn.Linear(_out_dim(obs_dim, hidden), act_dim)
 
     def forward(self, obs: Tensor) -> Tensor:
-        return self.action_bound * torch.tanh(self.head(self.trunk(obs)))
+        return self.action_bound * torch.tanh(self.head(self.trunk(obs / self.obs_scale)))
 
 
 class Critic(nn.Module):
@@ -109,6 +111,7 @@ class Critic(nn.Module):
         dropout: float = 0.5,
         q_bound: float | None = 10.0,
         action_scale: float = 1.0,
+        obs_scale: float = 1.0,
     ) -> None:
         super().__init__()
         if len(joint_hidden) < 1:
@@ -117,6 +120,7 @@ class Critic(nn.Module):
             raise ValueError(f"q_bound: must be > 0 or None, got {q_bound}")
         self.q_bound = q_bound
         self.action_scale = float(action_scale)
+        self.obs_scale = float(obs_scale)
         self.state_branch = mlp(obs_dim, state_hidden, dropout)
         self.action_branch = mlp(act_dim, action_hidden, dropout)
         joint_in = _out_dim(obs_dim, state_hidden) + _out_dim(act_dim, action_hidden)
@@ -124,8 +128,8 @@ class Critic(nn.Module):
         self.head = nn.Linear(joint_hidden[-1], 1)
 
     def forward(self, obs: Tensor, action: Tensor) -> Tensor:
-        h = torch.cat([self.state_branch(obs), self.action_branch(action / self.action_scale)],
-                      dim=-1)
+        h = torch.cat([self.state_branch(obs / self.obs_scale),
+                       self.action_branch(action / self.action_scale)], dim=-1)
         q = self.head(self.joint(h)).squeeze(-1)
         if self.q_bound is None:
             return q
@@ -148,10 +152,11 @@ class TwinCritic(nn.Module):
         dropout: float = 0.0,
         q_bound: float | None = None,
         action_scale: float = 1.0,
+        obs_scale: float = 1.0,
     ) -> None:
         super().__init__()
         args = (obs_dim, act_dim, state_hidden, action_hidden, joint_hidden, dropout, q_bound,
-                action_scale)
+                action_scale, obs_scale)
         self.q1 = Critic(*args)
         self.q2 = Critic(*args)
 
@@ -185,9 +190,11 @@ class SquashedGaussianActor(nn.Module):
         dropout: float = 0.0,
         action_bound: float = 0.05,
         log_std_bounds: tuple[float, float] = (-5.0, 2.0),
+        obs_scale: float = 1.0,
     ) -> None:
         super().__init__()
         self.action_bound = float(action_bound)
+        self.obs_scale = float(obs_scale)
         self.log_std_min, self.log_std_max = log_std_bounds
         self.trunk = mlp(obs_dim, hidden, dropout)
         width = _out_dim(obs_dim, hidden)
@@ -196,7 +203,7 @@ class SquashedGaussianActor(nn.Module):
 
     def dist_params(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """``obs (B, obs_dim) -> (mean, log_std)``, each ``(B, act_dim)``, of the Gaussian on u."""
-        h = self.trunk(obs)
+        h = self.trunk(obs / self.obs_scale)
         lo, hi = self.log_std_min, self.log_std_max
         return self.mean(h), lo + 0.5 * (hi - lo) * (torch.tanh(self.log_std(h)) + 1.0)
 

@@ -55,7 +55,7 @@ class DDPGConfig:
     """Mini-batch size X (setting 4)."""
     buffer_size: int = 100_000
     """Replay capacity in transitions (more than the N = 20000 training steps)."""
-    learning_starts: int = 100
+    learning_starts: int = 1000
     """Steps of uniform random actions before the actor acts and updates begin."""
     noise: str = "uniform"
     """Exploration noise g(t): ``uniform`` in ±noise_scale (setting 7) or ``gaussian``."""
@@ -69,10 +69,12 @@ class DDPGConfig:
     """Critic layers for the action alone, before the join (Fig. 5)."""
     critic_joint_hidden: list[int] = field(default_factory=lambda: [256])
     """Critic layers after concatenating both branches ("the last hidden layer")."""
-    dropout: float = 0.5
+    dropout: float = 0.0
     """Dropout rate in all hidden layers ("ignoring half of the feature detectors")."""
     q_bound: float | None = 10.0
     """Critic output bound, Q ∈ (−q_bound, q_bound) (setting 6); null for unbounded."""
+    obs_scale: float = 0.1
+    """The networks see observation / obs_scale."""
 
     def validate(self, prefix: str = "algo") -> None:
         """Raise ``ValueError("<prefix>.<key>: ...")`` for the first bad value."""
@@ -152,10 +154,11 @@ class DDPG(Learner):
         self.action_transform = action_transform
         with seeded_init(seed):
             self.actor = Actor(obs_dim, act_dim, cfg.actor_hidden, cfg.dropout,
-                               self.action_bound)
+                               self.action_bound, obs_scale=cfg.obs_scale)
             self.critic = Critic(obs_dim, act_dim, cfg.critic_state_hidden,
                                  cfg.critic_action_hidden, cfg.critic_joint_hidden,
-                                 cfg.dropout, cfg.q_bound, action_scale=self.action_bound)
+                                 cfg.dropout, cfg.q_bound, action_scale=self.action_bound,
+                                 obs_scale=cfg.obs_scale)
         self.actor.to(self.device)
         self.critic.to(self.device)
         self.actor_target = make_target(self.actor)

@@ -73,6 +73,8 @@ class SACConfig:
     """Dropout rate in all hidden layers (SB3's SAC has none)."""
     q_bound: float | None = None
     """Critic output bound; null (default) for unbounded: soft Q values include −α·log π."""
+    obs_scale: float = 1.0
+    """The networks see observation / obs_scale."""
 
     def validate(self, prefix: str = "algo") -> None:
         """Raise ``ValueError("<prefix>.<key>: ...")`` for the first bad value."""
@@ -161,10 +163,11 @@ class SAC(Learner):
         self.device = torch.device(device)
         with seeded_init(seed):
             self.actor = SquashedGaussianActor(obs_dim, act_dim, cfg.actor_hidden, cfg.dropout,
-                                               self.action_bound)
+                                               self.action_bound, obs_scale=cfg.obs_scale)
             self.critic = TwinCritic(obs_dim, act_dim, cfg.critic_state_hidden,
                                      cfg.critic_action_hidden, cfg.critic_joint_hidden,
-                                     cfg.dropout, cfg.q_bound, action_scale=self.action_bound)
+                                     cfg.dropout, cfg.q_bound, action_scale=self.action_bound,
+                                     obs_scale=cfg.obs_scale)
         self.actor.to(self.device)
         self.critic.to(self.device)
         self.critic_target = make_target(self.critic)
