@@ -16,8 +16,10 @@ def sweep(tmp_path: Path, *args: str, timeout: int = 400) -> subprocess.Complete
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0",
            "RAY_USAGE_STATS_ENABLED": "0"}
     return subprocess.run(
-        [sys.executable, "-m", "egac.train", "-m", "+experiment=smoke",
-         "hydra.sweep.dir=sweep", *args],
+        # +experiment after +algo: Hydra composes appended groups in command-line order, so
+        # the preset's algo.* values then override the algo's defaults.
+        [sys.executable, "-m", "egac.train", "-m", *args, "+experiment=smoke",
+         "hydra.sweep.dir=sweep"],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=timeout)
 
 

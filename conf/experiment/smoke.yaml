@@ -2,6 +2,8 @@
 # Tiny budgets and networks: checks that a pipeline (sweep, launcher, notebook) runs end to
 # end in seconds. Numbers from it mean nothing.
 #   python -m egac.train +algo=egac +experiment=smoke
+# Put +experiment after +algo: appended groups compose in command-line order, and the
+# later one wins.
 train:
   total_steps: 200
   log_interval: 50
