@@ -14,7 +14,14 @@ is the only layer that cares):
 
 Dropout (Hinton et al. 2012, "ignoring half of the feature detectors") follows the ReLU of
 every hidden layer. An ``nn.Dropout`` is present even for ``p = 0`` so that the parameter
-names do not depend on the dropout rate. Dropout draws from the global torch RNG.
+names do not depend on the dropout rate. Dropout draws from the global torch RNG. The
+paper's p = 0.5 is an option, not the default (0): in the critic it silences the action
+branch (README "Learning on the ARA task").
+
+Input scales: every network sees ``obs / obs_scale`` and the critics ``action /
+action_scale``. The learners pass the action bound b and their ``obs_scale`` (0.1 m), so
+the inputs are O(1) (the ARA's positions and velocities are a few tenths of a metre and
+metres per second, the actions a few centimetres).
 """
 
 from __future__ import annotations
@@ -47,8 +54,9 @@ class Actor(nn.Module):
         obs_dim: observation size (9 for the ARA: p_a, ṗ_a, p_t).
         act_dim: action size (3).
         hidden: widths of the hidden layers.
-        dropout: dropout rate after each hidden layer (0.5 in the paper).
+        dropout: dropout rate after each hidden layer (0.5 in the paper; see the module doc).
         action_bound: output bound b; μ(s) = b·tanh(·) ∈ (−b, b) (setting 6: 0.05).
+        obs_scale: the layers see ``obs / obs_scale``.
 
     ``forward(obs (B, obs_dim)) -> (B, act_dim)``. In float32, tanh saturates to exactly
     ±1 for large pre-activations, so the output lies in the closed interval [−b, b].
@@ -59,7 +67,7 @@ class Actor(nn.Module):
         obs_dim: int,
         act_dim: int,
         hidden: Sequence[int] = (256, 256, 256),
-        dropout: float = 0.5,
+        dropout: float = 0.0,
         action_bound: float = 0.05,
         obs_scale: float = 1.0,
     ) -> None:
@@ -97,6 +105,7 @@ class Critic(nn.Module):
             (SB3, which the paper used, stores and evaluates actions rescaled to [−1, 1]).
             Raw actions of ±0.05 would leave the first layer's ReLUs switching almost
             nowhere inside the data, making Q nearly linear in a and driving μ to a corner.
+        obs_scale: the state branch sees ``obs / obs_scale``, for the same reason.
 
     ``forward(obs (B, obs_dim), action (B, act_dim)) -> (B,)``.
     """
@@ -108,7 +117,7 @@ class Critic(nn.Module):
         state_hidden: Sequence[int] = (256, 256),
         action_hidden: Sequence[int] = (256, 256),
         joint_hidden: Sequence[int] = (256,),
-        dropout: float = 0.5,
+        dropout: float = 0.0,
         q_bound: float | None = 10.0,
         action_scale: float = 1.0,
         obs_scale: float = 1.0,
@@ -173,6 +182,7 @@ class SquashedGaussianActor(nn.Module):
         dropout: dropout rate after each hidden layer.
         action_bound: b; actions lie in (−b, b).
         log_std_bounds: log σ is squashed smoothly into this range.
+        obs_scale: the layers see ``obs / obs_scale``.
 
     ``forward(obs (B, obs_dim), deterministic=False, generator=None)`` returns
     ``(action (B, act_dim), log_prob (B,))``. ``log_prob`` is the log-density of the

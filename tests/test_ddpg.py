@@ -262,7 +262,10 @@ def test_default_config_is_valid_and_follows_the_paper() -> None:
     cfg = DDPGConfig()
     cfg.validate()
     assert (cfg.lr_actor, cfg.lr_critic, cfg.gamma, cfg.batch_size) == (1e-3, 1e-3, 0.99, 100)
-    assert (cfg.noise, cfg.noise_scale, cfg.dropout, cfg.q_bound) == ("uniform", 0.002, 0.5, 10.0)
+    assert (cfg.noise, cfg.noise_scale, cfg.q_bound) == ("uniform", 0.002, 10.0)
+    # The one deliberate departure: the paper's dropout 0.5 stops the actor from learning on
+    # the ARA task (README "Learning on the ARA task"), so it is opt-in.
+    assert cfg.dropout == 0.0
 
 
 def test_ddpg_beats_a_random_policy_on_a_reach_the_target_bandit() -> None:

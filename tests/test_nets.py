@@ -54,6 +54,27 @@ def test_critic_output_stays_within_q_bound_and_is_near_identity_inside() -> Non
 
 
 @pytest.mark.parametrize("net", ["actor", "critic", "gaussian"])
+def test_networks_see_observations_in_units_of_obs_scale(net: str) -> None:
+    act = torch.rand(16, ACT) * 0.1 - 0.05
+
+    def make(scale: float) -> nn.Module:
+        torch.manual_seed(1)
+        if net == "actor":
+            return Actor(OBS, ACT, (32,), obs_scale=scale)
+        if net == "critic":
+            return Critic(OBS, ACT, (32,), (32,), (32,), obs_scale=scale)
+        return SquashedGaussianActor(OBS, ACT, (32,), obs_scale=scale)
+
+    def run(module: nn.Module, obs: torch.Tensor):
+        if net == "critic":
+            return module(obs, act)
+        return module.dist_params(obs) if net == "gaussian" else module(obs)
+
+    obs = torch.randn(16, OBS) * 0.1
+    torch.testing.assert_close(run(make(0.1), obs), run(make(1.0), obs / 0.1))
+
+
+@pytest.mark.parametrize("net", ["actor", "critic", "gaussian"])
 def test_dropout_is_active_in_train_mode_and_off_in_eval_mode(net: str) -> None:
     obs, act = torch.randn(16, OBS), torch.randn(16, ACT) * 0.05
     if net == "actor":

@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch import Tensor, nn
 
-from egac.algos import SAC, SACConfig
+from egac.algos import SAC, DDPGConfig, SACConfig
 from egac.algos.sac import compute_loss_ent_coef, compute_q_target
 from egac.buffer import Batch, ReplayBuffer
 
@@ -133,9 +133,10 @@ def test_ent_coef_loss_is_minus_log_alpha_times_entropy_gap() -> None:
 
 def test_act_samples_within_bounds_and_is_deterministic_when_not_exploring() -> None:
     agent = SAC(OBS, ACT, BOUND, small_cfg(learning_starts=32), seed=4)
-    obs = torch.randn(512, OBS)
+    obs = 0.1 * torch.randn(512, OBS)  # the ARA's scale; obs_scale makes it O(1) inside
     sampled = agent.act(obs, 100)
-    assert sampled.shape == (512, ACT) and sampled.abs().max() < BOUND
+    # tanh may round to ±1 in float32: the action space is the closed box [−b, b].
+    assert sampled.shape == (512, ACT) and sampled.abs().max() <= BOUND
     greedy = agent.act(obs, 100, explore=False)
     assert not agent.actor.training
     mean, _ = agent.actor.dist_params(obs)
@@ -196,6 +197,11 @@ def test_default_config_is_valid() -> None:
     cfg = SACConfig()
     cfg.validate()
     assert (cfg.lr_actor, cfg.gamma, cfg.batch_size, cfg.ent_coef) == (1e-3, 0.99, 100, "auto")
+    # Not SB3's α = 1: Eq. 35's rewards are tenths of a metre per step (README "Learning on
+    # the ARA task"); the warm-up and input scale are DDPG's.
+    assert cfg.ent_coef_init == 0.1
+    assert (cfg.learning_starts, cfg.obs_scale) == (DDPGConfig().learning_starts,
+                                                    DDPGConfig().obs_scale)
 
 
 def test_sac_beats_a_random_policy_on_a_reach_the_target_bandit() -> None:

@@ -41,7 +41,11 @@ NOISE_KINDS = ("uniform", "gaussian")
 
 @dataclass
 class DDPGConfig:
-    """DDPG hyper-parameters (Hydra group ``algo``); defaults are the paper's settings 4, 6, 7."""
+    """DDPG hyper-parameters (Hydra group ``algo``).
+
+    Defaults are the paper's settings 4, 6, 7 except ``dropout`` (0, not 0.5); the paper
+    gives no warm-up (``learning_starts``) or input scale (``obs_scale``). Each says why.
+    """
 
     lr_actor: float = 1e-3
     """Adam learning rate of the actor (setting 4: 0.001)."""
@@ -56,11 +60,15 @@ class DDPGConfig:
     buffer_size: int = 100_000
     """Replay capacity in transitions (more than the N = 20000 training steps)."""
     learning_starts: int = 1000
-    """Steps of uniform random actions before the actor acts and updates begin."""
+    """Steps of uniform random actions before the actor acts and updates begin. The paper
+    gives none (SB3's default is 100); with 100 the actor follows ∂Q/∂a before the critic
+    has learned it and heads away from the target (README "Learning on the ARA task")."""
     noise: str = "uniform"
     """Exploration noise g(t): ``uniform`` in ±noise_scale (setting 7) or ``gaussian``."""
     noise_scale: float = 0.002
-    """Half-width of the uniform noise, or the std of the Gaussian noise."""
+    """Half-width of the uniform noise (setting 7: 0.002, 4% of b), or the std of the
+    Gaussian noise. The paper's value works; ±0.02 learns more reliably in short runs
+    (README "Learning on the ARA task")."""
     actor_hidden: list[int] = field(default_factory=lambda: [256, 256, 256])
     """Actor hidden widths (three fully connected layers, Section 3.2)."""
     critic_state_hidden: list[int] = field(default_factory=lambda: [256, 256])
@@ -70,11 +78,18 @@ class DDPGConfig:
     critic_joint_hidden: list[int] = field(default_factory=lambda: [256])
     """Critic layers after concatenating both branches ("the last hidden layer")."""
     dropout: float = 0.0
-    """Dropout rate in all hidden layers ("ignoring half of the feature detectors")."""
+    """Dropout rate in all hidden layers. The paper's 0.5 ("ignoring half of the feature
+    detectors") switches off every ReLU of the critic's action branch within a few hundred
+    updates, so ∂Q/∂a = 0 and the actor stops learning: the default is 0 (README
+    "Learning on the ARA task")."""
     q_bound: float | None = 10.0
-    """Critic output bound, Q ∈ (−q_bound, q_bound) (setting 6); null for unbounded."""
+    """Critic output bound, Q ∈ (−q_bound, q_bound) (setting 6); null for unbounded. A
+    policy that never reaches the target is worth about −25, beyond the bound; one that
+    learns stays within −3, and short runs never came near it."""
     obs_scale: float = 0.1
-    """The networks see observation / obs_scale."""
+    """Length scale [m] of the network inputs: actor and critic see obs / obs_scale, so
+    positions and velocities of the 0.35 m arm are O(1), as the critic's actions are
+    (not in the paper; README "Learning on the ARA task")."""
 
     def validate(self, prefix: str = "algo") -> None:
         """Raise ``ValueError("<prefix>.<key>: ...")`` for the first bad value."""
@@ -83,6 +98,7 @@ class DDPGConfig:
               f"must be one of {', '.join(NOISE_KINDS)}, got {self.noise!r}")
         check(self.noise_scale >= 0, f"{prefix}.noise_scale",
               f"must be >= 0, got {self.noise_scale}")
+        check(self.obs_scale > 0, f"{prefix}.obs_scale", f"must be > 0, got {self.obs_scale}")
         check_widths(self.actor_hidden, f"{prefix}.actor_hidden")
 
 

@@ -53,12 +53,16 @@ class SACConfig:
     """Mini-batch size X (setting 4)."""
     buffer_size: int = 100_000
     """Replay capacity in transitions."""
-    learning_starts: int = 100
-    """Steps of uniform random actions before the policy acts and updates begin."""
+    learning_starts: int = 1000
+    """Steps of uniform random actions before the policy acts and updates begin (as DDPG's,
+    so the learners are compared on the same warm-up)."""
     ent_coef: str | float = "auto"
     """Entropy coefficient α: ``auto`` (tuned on log α) or a fixed positive number."""
-    ent_coef_init: float = 1.0
-    """Initial α when tuned (SB3's default 1.0)."""
+    ent_coef_init: float = 0.1
+    """Initial α when tuned. SB3's 1.0 suits rewards of order 1; Eq. 35's are a few tenths
+    of a metre per step against an entropy of up to 3·log 2 ≈ 2 nats, so α = 1 buys
+    entropy at ten times the reward for the first thousands of updates and a 3000-step run
+    learns nothing (README "Learning on the ARA task")."""
     target_entropy: str | float = "auto"
     """Entropy target of the α tuning, in the normalised action space; ``auto`` = −act_dim."""
     actor_hidden: list[int] = field(default_factory=lambda: [256, 256, 256])
@@ -73,8 +77,8 @@ class SACConfig:
     """Dropout rate in all hidden layers (SB3's SAC has none)."""
     q_bound: float | None = None
     """Critic output bound; null (default) for unbounded: soft Q values include −α·log π."""
-    obs_scale: float = 1.0
-    """The networks see observation / obs_scale."""
+    obs_scale: float = 0.1
+    """Length scale [m] of the network inputs, as DDPG's ``obs_scale``."""
 
     def validate(self, prefix: str = "algo") -> None:
         """Raise ``ValueError("<prefix>.<key>: ...")`` for the first bad value."""
@@ -85,6 +89,7 @@ class SACConfig:
               f"{prefix}.ent_coef", f"must be 'auto' or a number > 0, got {self.ent_coef!r}")
         check(self.ent_coef_init > 0, f"{prefix}.ent_coef_init",
               f"must be > 0, got {self.ent_coef_init}")
+        check(self.obs_scale > 0, f"{prefix}.obs_scale", f"must be > 0, got {self.obs_scale}")
         check(self.target_entropy == "auto" or _is_number(self.target_entropy),
               f"{prefix}.target_entropy",
               f"must be 'auto' or a number, got {self.target_entropy!r}")

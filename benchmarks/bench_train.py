@@ -1,0 +1,867 @@
+"""Training throughput of egac's DDPG, SAC and Eg-ac against Stable-Baselines3's, same run.
+
+Every contender trains on the ARA task at the paper's settings (batch 100, one gradient
+update per env step, learning_starts 100, Adam lr 1e-3, γ 0.99, τ 0.005, 3 × 256 actor):
+egac through the real :class:`egac.trainer.Trainer` (configs composed by Hydra from
+``conf/``, as ``python -m egac.train`` composes them), SB3's ``DDPG`` / ``SAC`` on egac's
+gymnasium adapter (``gymnasium.make("egac/ARA-v0")``, the same env config) with
+``net_arch=[256, 256, 256]`` and the same hyper-parameters. Prints a table; ``--json`` /
+``--csv`` write one record per configuration.
+
+    python benchmarks/bench_train.py                                 # the full comparison
+    python benchmarks/bench_train.py --libraries egac --algos ddpg --variants paper,sb3net
+    python benchmarks/bench_train.py --num-envs 1,8 --utd 1,0.25 --libraries egac
+    python benchmarks/bench_train.py --threshold-pairs 1:1,4:1,4:0.25 --threshold-algos ddpg
+    python benchmarks/bench_train.py --set algo.some_switch=true     # any egac override
+
+Network shapes. egac's critic is split as in the paper's Fig. 5 (state 9-256-256 and
+action 3-256-256 branches, joined by 512-256-1), about twice the FLOPs of SB3's flat
+12-256-256-256-1 critic, and DDPG / Eg-ac use dropout 0.5. ``--variants`` picks what egac
+runs: ``paper`` (egac's critic, dropout 0.5 for DDPG and Eg-ac), ``nodrop`` (dropout 0)
+and ``sb3net`` (SB3's flat critic, dropout 0, unbounded Q: the same networks and FLOPs as
+SB3); everything else is egac's defaults. The ``actor`` / ``critic`` / ``drop`` columns
+spell out each row's shapes.
+
+How it measures:
+
+- Each configuration runs in a fresh interpreter (``--no-isolate``: in this one) with
+  ``--threads`` torch threads (default 1; on shared cores more threads spin-wait).
+- A run is ``learning_starts`` warm-up steps, ``--warmup`` more iterations (compiles,
+  allocator warm-up) and ``--steps`` timed env steps split into ``--repeats`` equal chunks.
+  ``steps_per_s`` is env steps (summed over envs) / the median chunk's seconds, ``_best`` /
+  ``_worst`` the fastest and slowest chunk: on a shared machine other processes come and
+  go in bursts. The clock is the start of each env step, so a chunk holds whole
+  iterations, logging included; the final checkpoint is outside it.
+- ``--rounds R`` runs every throughput configuration R times, interleaved (all of them,
+  then all again), and keeps each one's median round; ``steps_per_s_rounds`` lists all.
+- Breakdown (``*_ms``, per env step, from timers around the components' calls inside the
+  same loop): egac: ``env`` = ``ARAEnv.step``, ``act`` = ``learner.act``, ``buffer`` =
+  ``add`` + ``sample``, ``update`` = ``learner.update``; SB3: ``env`` = its VecEnv step
+  (Monitor and DummyVecEnv included), ``act`` = ``_sample_action``, ``buffer`` =
+  ``replay_buffer.add``, ``update`` = ``train()`` (its replay sampling included).
+  ``other`` is the rest of the loop (logging, bookkeeping). ``update_call_ms`` is the
+  median time of one update call.
+- FLOP floor: ``update_mflop`` counts the matrix products one update needs, worked out
+  from the network sizes (forward passes, weight gradients, and input gradients only where
+  autograd needs them; the target networks' forward included; biases, activations, Adam
+  and the Polyak step left out). ``gemm_gflops`` is a (batch, 256) × (256, 256) product
+  timed in the same process before and after the run (median of chunks), ``floor_ms`` =
+  ``update_mflop`` / ``gemm_gflops`` and ``x_floor`` = ``update_call_ms`` / ``floor_ms``.
+  ``gemm_ms`` times the update's own list of products (its shapes, one after the other):
+  the floor that small, skinny products actually reach.
+- ``act1_us``: one acting step for one env after the run (``learner.act`` on a (1, 9)
+  tensor for egac, ``model.predict`` for SB3, numpy in and out), median of chunks.
+- ``compile_s``: one-off time before the steady state, summed over the components: each
+  call before the timed window, less the component's median call in the window (a
+  ``torch.compile``, a recompile, lazy initialisation). ``first_update_s`` and
+  ``first_env_step_s`` are the raw first calls.
+- ``--env-compile`` (default on, both libraries): the simulator step is ``torch.compile``d
+  (``env.compile=true``; its compile is cached on disk by inductor), since the eager env
+  step (several ms at one env) would otherwise hide the learners. The NaN guard of the
+  env is off on both sides (the trainer turns it off; so does this script for SB3).
+- Eg-ac rows run before ``algo.arc.cutoff_step`` (3000), so they time the guided phase:
+  every acting step blends the actor's action with the encourager's through IK and FK, and
+  the actor loss goes through the blend; after the cutoff Eg-ac runs as DDPG does.
+- SB3 explores with Gaussian noise of the same std as egac's uniform ±0.002 noise
+  (0.002 / √3, in SB3's normalised action units 0.023). SB3 rows run at one env, UTD 1.
+- Time to threshold (``--threshold-pairs n:utd,...``): egac trains until the success rate
+  of the last ``train.stats_window`` training episodes, read at each log interval, reaches
+  ``--success-rate`` (with at least ``--min-episodes`` episodes), or ``--max-steps``; the
+  record holds the wall time from the start of training (compiles included) and the env
+  steps it took.
+
+Timings on a shared machine are noisy: compare records of one run, read ``loadavg`` and
+``gemm_gflops`` (which falls when other processes share the core) before comparing runs,
+and compare ``x_floor`` rather than milliseconds. Results are never asserted in tests.
+Stable-Baselines3 is a benchmark extra (``pip install -e .[bench]``), never a dependency of
+egac; without it the SB3 rows are marked absent and the egac part runs all the same.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import datetime as _dt
+import importlib.util
+import itertools
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+LIBRARIES = ("egac", "sb3")
+ALGOS = ("ddpg", "sac", "egac")
+SB3_ALGOS = ("ddpg", "sac")
+VARIANTS: dict[str, tuple[str, ...]] = {
+    "paper": ("algo.dropout={paper_dropout}",),
+    "nodrop": ("algo.dropout=0",),
+    "sb3net": ("algo.critic_state_hidden=[]", "algo.critic_action_hidden=[]",
+               "algo.critic_joint_hidden={actor_hidden}", "algo.dropout=0", "algo.q_bound=null"),
+}
+"""egac network variants, applied after ``--set``: the paper's (egac's Fig. 5 critic with
+dropout 0.5 for DDPG and Eg-ac, none for SAC), without dropout, and SB3's shapes (a flat
+critic with the actor's hidden widths, as SB3's ``net_arch`` gives both, no dropout)."""
+PAPER_DROPOUT = {"ddpg": 0.5, "egac": 0.5, "sac": 0.0}
+""""Ignoring half of the feature detectors" (Section 3.2); SB3's SAC, the paper's SAC
+baseline, has no dropout."""
+RECORD_TAG = "BENCH_RECORD "
+SB3_MISSING = ("stable-baselines3 is not installed (pip install stable-baselines3, or "
+               "pip install -e .[bench])")
+
+
+def _names(text: str) -> list[str]:
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def _ints(text: str) -> list[int]:
+    return [int(x) for x in _names(text)]
+
+
+def _floats(text: str) -> list[float]:
+    return [float(x) for x in _names(text)]
+
+
+def _pairs(text: str) -> list[tuple[int, float]]:
+    out = []
+    for item in _names(text):
+        n, sep, utd = item.partition(":")
+        if not sep:
+            raise argparse.ArgumentTypeError(f"{item!r}: expected num_envs:utd, e.g. 4:0.25")
+        out.append((int(n), float(utd)))
+    return out
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--libraries", type=_names, default=list(LIBRARIES),
+                   help="comma-separated: egac, sb3 (default: both)")
+    p.add_argument("--algos", type=_names, default=list(ALGOS),
+                   help="comma-separated: ddpg, sac, egac (SB3 has no Eg-ac)")
+    p.add_argument("--variants", type=_names, default=["paper", "nodrop", "sb3net"],
+                   help=f"egac network variants: {', '.join(VARIANTS)} (default: all; "
+                        "nodrop is skipped for SAC, whose dropout is already 0)")
+    p.add_argument("--num-envs", type=_ints, default=[1], help="egac: envs per learner")
+    p.add_argument("--utd", type=_floats, default=[1.0],
+                   help="egac: updates per env step (train.updates_per_step)")
+    p.add_argument("--steps", type=int, default=500, help="timed env steps per config")
+    p.add_argument("--warmup", type=int, default=50,
+                   help="untimed iterations after learning_starts")
+    p.add_argument("--repeats", type=int, default=5,
+                   help="chunks the timed steps are split into; the median chunk is reported")
+    p.add_argument("--batch-size", type=int, default=100)
+    p.add_argument("--learning-starts", type=int, default=100)
+    p.add_argument("--env-compile", action=argparse.BooleanOptionalAction, default=True,
+                   help="torch.compile the simulator step on both sides (default: on)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a Hydra override for every egac run; env.*, target.* and "
+                        "disturbance.* ones reach SB3's env too (repeatable)")
+    p.add_argument("--sb3-net-arch", type=_ints, default=None,
+                   help="SB3's actor and critic hidden widths (default: egac's "
+                        "algo.actor_hidden, 256,256,256 unless --set changes it)")
+    p.add_argument("--threads", type=int, default=1, help="torch.set_num_threads per run")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threshold-pairs", type=_pairs, default=[],
+                   help="num_envs:utd pairs for the time-to-threshold runs (default: none)")
+    p.add_argument("--threshold-algos", type=_names, default=["ddpg"],
+                   help="algos of the time-to-threshold runs (variant paper)")
+    p.add_argument("--success-rate", type=float, default=0.9,
+                   help="time to threshold: training success rate to reach")
+    p.add_argument("--min-episodes", type=int, default=20,
+                   help="time to threshold: episodes the success rate needs at least")
+    p.add_argument("--max-steps", type=int, default=20_000,
+                   help="time to threshold: give up after this many env steps")
+    p.add_argument("--rounds", type=int, default=1,
+                   help="run the throughput configurations this many times, interleaved; "
+                        "each record is its median round (default: 1)")
+    p.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=True,
+                   help="run each configuration in a fresh interpreter (default: on)")
+    p.add_argument("--timeout", type=float, default=3600.0,
+                   help="seconds one isolated configuration may take")
+    p.add_argument("--json", type=Path, default=None, help="write the records as a JSON list")
+    p.add_argument("--csv", type=Path, default=None, help="write the records as CSV")
+    p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    for name, given, allowed in (("--libraries", args.libraries, LIBRARIES),
+                                 ("--algos", args.algos, ALGOS),
+                                 ("--threshold-algos", args.threshold_algos, ALGOS),
+                                 ("--variants", args.variants, tuple(VARIANTS))):
+        bad = [x for x in given if x not in allowed]
+        if bad:
+            p.error(f"{name}: unknown {bad[0]!r}; choose from {', '.join(allowed)}")
+    if min(args.steps, args.repeats, args.batch_size, args.threads, args.rounds) < 1 or (
+            args.warmup < 0):
+        p.error("--steps, --repeats, --rounds, --batch-size and --threads must be >= 1, "
+                "--warmup >= 0")
+    if args.learning_starts < args.batch_size:
+        p.error("--learning-starts must be >= --batch-size")
+    if any(n < 1 for n in args.num_envs) or any(u <= 0 for u in args.utd):
+        p.error("--num-envs must be >= 1 and --utd > 0")
+    for s in args.set:
+        if "=" not in s:
+            p.error(f"--set: expected KEY=VALUE, got {s!r}")
+    return args
+
+
+# ------------------------------------------------------------------------ FLOP floor
+Gemm = tuple[int, int, int]
+"""``(m, k, n)``: an (m, k) × (k, n) matrix product, 2·m·k·n FLOPs."""
+
+
+def _chain(dims: Sequence[int]) -> list[tuple[int, int]]:
+    return list(itertools.pairwise(dims))
+
+
+def _forward(batch: int, layers: Sequence[tuple[int, int]]) -> list[Gemm]:
+    return [(batch, i, o) for i, o in layers]
+
+
+def _weight_grads(batch: int, layers: Sequence[tuple[int, int]]) -> list[Gemm]:
+    return [(o, batch, i) for i, o in layers]
+
+
+def _input_grads(batch: int, layers: Sequence[tuple[int, int]], first: bool) -> list[Gemm]:
+    """Gradients w.r.t. each layer's input, the first layer's only if ``first``."""
+    return [(batch, o, i) for j, (i, o) in enumerate(layers) if first or j > 0]
+
+
+def critic_layers(obs_dim: int, act_dim: int, state: Sequence[int], action: Sequence[int],
+                  joint: Sequence[int]) -> dict[str, list[tuple[int, int]]]:
+    """egac's critic (Fig. 5) as layer lists; empty branches give SB3's flat critic."""
+    s_out = state[-1] if state else obs_dim
+    a_out = action[-1] if action else act_dim
+    return {"state": _chain([obs_dim, *state]), "action": _chain([act_dim, *action]),
+            "joint": _chain([s_out + a_out, *joint, 1])}
+
+
+def _critic_forward(b: int, c: dict) -> list[Gemm]:
+    return _forward(b, c["state"]) + _forward(b, c["action"]) + _forward(b, c["joint"])
+
+
+def _critic_loss_backward(b: int, c: dict) -> list[Gemm]:
+    """Critic-loss backward: every weight; inputs only where a branch below needs them."""
+    branches = bool(c["state"]) or bool(c["action"])
+    out = []
+    for part in ("state", "action", "joint"):
+        out += _weight_grads(b, c[part])
+    out += _input_grads(b, c["joint"], first=branches)
+    out += _input_grads(b, c["state"], first=False)
+    out += _input_grads(b, c["action"], first=False)
+    return out
+
+
+def _critic_action_backward(b: int, c: dict) -> list[Gemm]:
+    """Actor-loss backward through a critic: input gradients along the action path only
+    (the critic's weights are not updated there; the state branch has no part in it)."""
+    return _input_grads(b, c["joint"], first=True) + _input_grads(b, c["action"], first=True)
+
+
+def update_gemms(algo: str, obs_dim: int, act_dim: int, actor_hidden: Sequence[int],
+                 critic: dict[str, list[tuple[int, int]]], batch: int) -> list[Gemm]:
+    """The matrix products of one update of ``algo`` (``ddpg``/``egac`` or ``sac``)."""
+    trunk = _chain([obs_dim, *actor_hidden])
+    width = actor_hidden[-1] if actor_hidden else obs_dim
+    if algo in ("ddpg", "egac"):
+        actor = [*trunk, (width, act_dim)]
+        target = _forward(batch, actor) + _critic_forward(batch, critic)
+        q_loss = _critic_forward(batch, critic) + _critic_loss_backward(batch, critic)
+        pi_loss = (_forward(batch, actor) + _critic_forward(batch, critic)
+                   + _critic_action_backward(batch, critic)
+                   + _weight_grads(batch, actor) + _input_grads(batch, actor, first=False))
+        return target + q_loss + pi_loss
+    if algo == "sac":
+        # Mean and log-std heads; a' ~ π(s') for the target comes from the online policy.
+        heads = [(width, act_dim), (width, act_dim)]
+        actor_fwd = _forward(batch, [*trunk, *heads])
+        target = actor_fwd + 2 * _critic_forward(batch, critic)
+        q_loss = 2 * (_critic_forward(batch, critic) + _critic_loss_backward(batch, critic))
+        heads_back = _weight_grads(batch, heads) + [(batch, act_dim, width)] * 2
+        pi_loss = (actor_fwd + 2 * (_critic_forward(batch, critic)
+                                    + _critic_action_backward(batch, critic))
+                   + heads_back + _weight_grads(batch, trunk)
+                   + _input_grads(batch, trunk, first=False))
+        return target + q_loss + pi_loss
+    raise ValueError(f"algo: unknown {algo!r}")
+
+
+def gemm_flops(gemms: Sequence[Gemm]) -> int:
+    return sum(2 * m * k * n for m, k, n in gemms)
+
+
+def _shape(dims: Sequence[int]) -> str:
+    return "-".join(str(d) for d in dims)
+
+
+def critic_shape(obs_dim: int, act_dim: int, state: Sequence[int], action: Sequence[int],
+                 joint: Sequence[int], twin: bool) -> str:
+    c = critic_layers(obs_dim, act_dim, state, action, joint)
+    joint_dims = [c["joint"][0][0], *joint, 1]
+    text = (_shape(joint_dims) if not state and not action else
+            f"s:{_shape([obs_dim, *state])}|a:{_shape([act_dim, *action])}|j:{_shape(joint_dims)}")
+    return f"2x[{text}]" if twin else text
+
+
+# ------------------------------------------------------------------------ timing helpers
+def _median_chunks(f: Callable[[], Any], calls: int, repeats: int) -> float:
+    """Median seconds per call of ``f`` over ``repeats`` chunks of ``calls`` calls."""
+    f()
+    out = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(calls):
+            f()
+        out.append((time.perf_counter() - t) / calls)
+    return statistics.median(out)
+
+
+def gemm_rate(batch: int, width: int = 256, repeats: int = 5) -> float:
+    """GFLOP/s of a (batch, width) × (width, width) product on this thread."""
+    import torch
+
+    x, w = torch.randn(batch, width), torch.randn(width, width)
+    s = _median_chunks(lambda: torch.mm(x, w), 200, repeats)
+    return 2 * batch * width * width / s / 1e9
+
+
+def gemm_list_ms(gemms: Sequence[Gemm], repeats: int = 9) -> float:
+    """Milliseconds to run ``gemms`` one after the other (fresh operands, made once)."""
+    import torch
+
+    ops = [(torch.randn(m, k), torch.randn(k, n)) for m, k, n in gemms]
+
+    def run() -> None:
+        for a, b in ops:
+            torch.mm(a, b)
+
+    return 1e3 * _median_chunks(run, 10, repeats)
+
+
+class Timer:
+    """Wraps a bound method as an instance attribute; records (start, seconds) per call."""
+
+    def __init__(self, obj: Any, name: str) -> None:
+        self.calls: list[tuple[float, float]] = []
+        self._f = getattr(obj, name)
+        setattr(obj, name, self)
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        t = time.perf_counter()
+        out = self._f(*args, **kwargs)
+        self.calls.append((t, time.perf_counter() - t))
+        return out
+
+    def within(self, t0: float, t1: float) -> list[float]:
+        return [d for t, d in self.calls if t0 <= t < t1]
+
+    def before(self, t0: float) -> list[float]:
+        return [d for t, d in self.calls if t < t0]
+
+
+def steady_state(timers: dict[str, Timer], step_timer: Timer, n: int, first_timed: int,
+                 repeats: int) -> dict[str, Any]:
+    """Steps/s and the breakdown over the iterations from ``first_timed`` on.
+
+    ``step_timer``'s call starts delimit iterations; its last call only closes the window.
+    """
+    starts = [t for t, _ in step_timer.calls]
+    timed = len(starts) - 1 - first_timed
+    chunk = timed // repeats
+    if chunk < 1:
+        raise RuntimeError(f"only {timed} timed iterations for {repeats} chunks")
+    bounds = [starts[first_timed + r * chunk] for r in range(repeats + 1)]
+    chunk_s = [(b - a) / chunk for a, b in itertools.pairwise(bounds)]
+    t0, t1 = bounds[0], bounds[-1]
+    iters = chunk * repeats
+    iter_s = statistics.median(chunk_s)
+    out: dict[str, Any] = {
+        "steps_per_s": n / iter_s,
+        "steps_per_s_best": n / min(chunk_s),
+        "steps_per_s_worst": n / max(chunk_s),
+        "step_ms": 1e3 * iter_s / n,
+        "timed_steps": iters * n,
+    }
+    # Component times per env step, scaled from the window's mean to its median chunk.
+    scale = iter_s / ((t1 - t0) / iters)
+    parts = 0.0
+    one_off = 0.0
+    for name, timer in timers.items():
+        inside = timer.within(t0, t1)
+        per_step = 1e3 * sum(inside) / iters / n * scale
+        out[f"{name}_ms"] = per_step
+        parts += per_step
+        if inside:
+            med = statistics.median(inside)
+            one_off += sum(max(d - med, 0.0) for d in timer.before(t0))
+    out["other_ms"] = max(out["step_ms"] - parts, 0.0)
+    out["compile_s"] = one_off
+    return out
+
+
+# ------------------------------------------------------------------------ machine info
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_info() -> dict[str, Any]:
+    import gymnasium
+    import torch
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {
+        "cpu_model": _cpu_model(),
+        "cores": cores,
+        "threads": torch.get_num_threads(),
+        "loadavg": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None,
+        "torch": torch.__version__,
+        "gymnasium": gymnasium.__version__,
+        "python": platform.python_version(),
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+    }
+
+
+def sb3_available() -> bool:
+    return importlib.util.find_spec("stable_baselines3") is not None
+
+
+# ------------------------------------------------------------------------ egac side
+def compose_config(spec: dict[str, Any], total_steps: int) -> Any:
+    """The validated egac config of a spec, composed by Hydra as ``python -m egac.train``."""
+    from hydra import compose, initialize_config_module
+
+    from egac.config import validate
+
+    overrides = [
+        f"+algo={spec['algo']}", f"seed={spec['seed']}", "device=cpu",
+        f"threads={spec['threads']}", f"train.total_steps={total_steps}",
+        "train.progress_bar=false", "train.checkpoint_interval=0",
+        f"env.num_envs={spec['num_envs']}", f"train.updates_per_step={spec['utd']}",
+        f"env.compile={str(spec['env_compile']).lower()}",
+        f"algo.batch_size={spec['batch_size']}", f"algo.learning_starts={spec['learning_starts']}",
+        *spec.get("set", ()),
+    ]
+    with initialize_config_module("egac.conf", version_base="1.3"):
+        cfg = compose("config", overrides=overrides)
+        variant = variant_overrides(spec.get("variant", "paper"), spec["algo"],
+                                    list(cfg.algo.actor_hidden))
+        if variant:
+            cfg = compose("config", overrides=[*overrides, *variant])
+    return validate(cfg)
+
+
+def variant_overrides(variant: str, algo: str, actor_hidden: Sequence[int]) -> list[str]:
+    """The Hydra overrides of an egac network variant (see :data:`VARIANTS`)."""
+    widths = "[" + ",".join(str(w) for w in actor_hidden) + "]"
+    return [o.format(actor_hidden=widths, paper_dropout=PAPER_DROPOUT[algo])
+            for o in VARIANTS[variant]]
+
+
+def _egac_shapes(cfg: Any, obs_dim: int, act_dim: int) -> tuple[dict, list[int], str, str]:
+    a = cfg.algo
+    critic = critic_layers(obs_dim, act_dim, a.critic_state_hidden, a.critic_action_hidden,
+                           a.critic_joint_hidden)
+    actor = _shape([obs_dim, *a.actor_hidden, act_dim])
+    twin = cfg.algo.name == "sac"
+    return critic, list(a.actor_hidden), actor, critic_shape(
+        obs_dim, act_dim, a.critic_state_hidden, a.critic_action_hidden,
+        a.critic_joint_hidden, twin)
+
+
+def measure_egac(spec: dict[str, Any]) -> dict[str, Any]:
+    """Train one egac configuration with the real Trainer; its steady-state record."""
+    import torch
+
+    from egac.trainer import Trainer
+
+    torch.set_num_threads(int(spec["threads"]))
+    n, repeats = int(spec["num_envs"]), int(spec["repeats"])
+    pre = math.ceil(spec["learning_starts"] / n)  # iterations before the first update
+    timed = max(math.ceil(spec["steps"] / n), repeats)
+    iters = pre + int(spec["warmup"]) + timed + 1
+    cfg = compose_config(spec, iters * n)
+    rate_before = gemm_rate(cfg.algo.batch_size)
+    with tempfile.TemporaryDirectory() as run_dir:
+        tr = Trainer(cfg, run_dir)
+        env, learner, buffer = tr.env, tr.learner, tr.buffer
+        timers = {"env": Timer(env, "step"), "act": Timer(learner, "act"),
+                  "buffer_add": Timer(buffer, "add"), "buffer_sample": Timer(buffer, "sample"),
+                  "update": Timer(learner, "update")}
+        tr.train()
+        first_timed = len(timers["env"].calls) - 1 - timed
+        rec = steady_state(timers, timers["env"], n, first_timed, repeats)
+        t0 = timers["env"].calls[first_timed][0]
+        updates = timers["update"].within(t0, math.inf)
+        obs1 = tr.obs[:1].clone()
+        step = tr.global_step
+        act1_s = _median_chunks(lambda: learner.act(obs1, step), 200, repeats)
+    rate_after = gemm_rate(cfg.algo.batch_size)
+    rate = statistics.median([rate_before, rate_after])
+    critic, actor_hidden, actor_s, critic_s = _egac_shapes(cfg, env.obs_dim, env.act_dim)
+    gemms = update_gemms(cfg.algo.name, env.obs_dim, env.act_dim, actor_hidden, critic,
+                         cfg.algo.batch_size)
+    rec["buffer_ms"] = rec.pop("buffer_add_ms") + rec.pop("buffer_sample_ms")
+    update_call_ms = 1e3 * statistics.median(updates)
+    flops = gemm_flops(gemms)
+    floor_ms = flops / (rate * 1e9) * 1e3
+    rec.update(
+        library="egac", algo=spec["algo"], variant=spec.get("variant", "paper"),
+        num_envs=n, utd=float(spec["utd"]), batch_size=cfg.algo.batch_size,
+        learning_starts=cfg.algo.learning_starts, env_compile=bool(spec["env_compile"]),
+        actor=actor_s, critic=critic_s, dropout=float(cfg.algo.dropout),
+        update_call_ms=update_call_ms, updates_timed=len(updates),
+        update_mflop=flops / 1e6, gemm_gflops=rate, gemm_gflops_before=rate_before,
+        gemm_gflops_after=rate_after, floor_ms=floor_ms, x_floor=update_call_ms / floor_ms,
+        gemm_ms=gemm_list_ms(gemms), act1_us=1e6 * act1_s,
+        first_update_s=timers["update"].calls[0][1],
+        first_env_step_s=timers["env"].calls[0][1],
+        overrides=[*spec.get("set", ()),
+                   *variant_overrides(spec.get("variant", "paper"), spec["algo"],
+                                      actor_hidden)],
+    )
+    return rec
+
+
+class _ThresholdReached(Exception):
+    pass
+
+
+def measure_threshold(spec: dict[str, Any]) -> dict[str, Any]:
+    """Train until the training success rate reaches the threshold; wall time and steps."""
+    import torch
+
+    from egac.trainer import Trainer
+
+    torch.set_num_threads(int(spec["threads"]))
+    cfg = compose_config(spec, int(spec["max_steps"]))
+    target, min_eps = float(spec["success_rate"]), int(spec["min_episodes"])
+    hit: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as run_dir:
+        tr = Trainer(cfg, run_dir)
+        logger, log_scalars = tr.logger, tr.logger.log_scalars
+        t_start = time.perf_counter()
+
+        def watch(step: int, scalars: dict[str, float]) -> None:
+            log_scalars(step, scalars)
+            rate = scalars.get("rollout/success_rate")
+            if rate is not None and len(logger.window) >= min_eps and rate >= target:
+                hit.update(steps=step, wall_s=time.perf_counter() - t_start, success=rate)
+                raise _ThresholdReached
+
+        logger.log_scalars = watch
+        # The trainer closes its logger on the way out of a stopped run too.
+        with contextlib.suppress(_ThresholdReached):
+            tr.train()
+        wall = time.perf_counter() - t_start
+        final = logger.rollout_stats().get("rollout/success_rate")
+        episodes = logger.episodes
+    return {
+        "library": "egac", "algo": spec["algo"], "variant": spec.get("variant", "paper"),
+        "num_envs": int(spec["num_envs"]), "utd": float(spec["utd"]),
+        "kind": "threshold", "success_rate_target": target, "min_episodes": min_eps,
+        "reached": bool(hit), "threshold_steps": hit.get("steps"),
+        "threshold_wall_s": hit.get("wall_s"), "run_wall_s": wall,
+        "steps_per_s": (hit.get("steps", tr.global_step)) / (hit.get("wall_s", wall)),
+        "final_success_rate": hit.get("success", final), "episodes": episodes,
+        "max_steps": int(spec["max_steps"]), "env_compile": bool(spec["env_compile"]),
+        "batch_size": cfg.algo.batch_size, "learning_starts": cfg.algo.learning_starts,
+        "overrides": list(spec.get("set", ())),
+    }
+
+
+# ------------------------------------------------------------------------ SB3 side
+def measure_sb3(spec: dict[str, Any]) -> dict[str, Any]:
+    """Train SB3's DDPG or SAC on ``egac/ARA-v0`` with egac's settings; its record."""
+    import dataclasses
+
+    import gymnasium
+    import numpy as np
+    import stable_baselines3
+    import torch
+    from stable_baselines3 import DDPG, SAC
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    import egac  # noqa: F401  (registers egac/ARA-v0)
+
+    torch.set_num_threads(int(spec["threads"]))
+    repeats = int(spec["repeats"])
+    timed = max(int(spec["steps"]), repeats)
+    iters = int(spec["learning_starts"]) + int(spec["warmup"]) + timed + 1
+    # The same env and hyper-parameters as the egac side, from the same composed config.
+    cfg = compose_config({**spec, "variant": "paper", "num_envs": 1, "utd": 1.0}, iters)
+    a = cfg.algo
+    env = gymnasium.make("egac/ARA-v0", env_cfg=dataclasses.replace(cfg.env, num_envs=1),
+                         target_cfg=cfg.target, disturbance_cfg=cfg.disturbance)
+    env.unwrapped.sim.check_finite = False  # as egac's trainer does
+    arch = list(spec.get("sb3_net_arch") or a.actor_hidden)
+    common = dict(learning_rate=a.lr_actor, buffer_size=a.buffer_size,
+                  learning_starts=a.learning_starts, batch_size=a.batch_size, tau=a.tau,
+                  gamma=a.gamma, train_freq=1, gradient_steps=1,
+                  policy_kwargs=dict(net_arch=arch), device="cpu", seed=cfg.seed, verbose=0)
+    act_dim = env.action_space.shape[0]
+    if spec["algo"] == "ddpg":
+        # egac's uniform ±noise_scale noise has std noise_scale/√3; SB3 adds its noise in
+        # actions normalised to [-1, 1].
+        sigma = a.noise_scale / math.sqrt(3.0) / cfg.env.action_bound
+        model = DDPG("MlpPolicy", env, action_noise=NormalActionNoise(
+            np.zeros(act_dim), sigma * np.ones(act_dim)), **common)
+    else:
+        model = SAC("MlpPolicy", env, ent_coef="auto", **common)
+    rate_before = gemm_rate(a.batch_size)
+    timers = {"env": Timer(model.env, "step"), "act": Timer(model, "_sample_action"),
+              "buffer": Timer(model.replay_buffer, "add"), "update": Timer(model, "train")}
+    model.learn(total_timesteps=iters, progress_bar=False)
+    first_timed = len(timers["env"].calls) - 1 - timed
+    rec = steady_state(timers, timers["env"], 1, first_timed, repeats)
+    t0 = timers["env"].calls[first_timed][0]
+    updates = timers["update"].within(t0, math.inf)
+    obs1 = env.observation_space.sample()
+    act1_s = _median_chunks(lambda: model.predict(obs1, deterministic=False), 200, repeats)
+    rate_after = gemm_rate(a.batch_size)
+    rate = statistics.median([rate_before, rate_after])
+    obs_dim = env.observation_space.shape[0]
+    critic = critic_layers(obs_dim, act_dim, [], [], arch)
+    gemms = update_gemms(spec["algo"], obs_dim, act_dim, arch, critic, a.batch_size)
+    flops = gemm_flops(gemms)
+    floor_ms = flops / (rate * 1e9) * 1e3
+    update_call_ms = 1e3 * statistics.median(updates)
+    rec.update(
+        library="sb3", algo=spec["algo"], variant="sb3", num_envs=1, utd=1.0,
+        batch_size=a.batch_size, learning_starts=a.learning_starts,
+        env_compile=bool(spec["env_compile"]), actor=_shape([obs_dim, *arch, act_dim]),
+        critic=critic_shape(obs_dim, act_dim, [], [], arch, spec["algo"] == "sac"),
+        dropout=0.0, update_call_ms=update_call_ms, updates_timed=len(updates),
+        update_mflop=flops / 1e6, gemm_gflops=rate, gemm_gflops_before=rate_before,
+        gemm_gflops_after=rate_after, floor_ms=floor_ms, x_floor=update_call_ms / floor_ms,
+        gemm_ms=gemm_list_ms(gemms), act1_us=1e6 * act1_s,
+        first_update_s=timers["update"].calls[0][1],
+        first_env_step_s=timers["env"].calls[0][1],
+        sb3=stable_baselines3.__version__, overrides=[],
+    )
+    return rec
+
+
+def measure(spec: dict[str, Any]) -> dict[str, Any]:
+    if spec.get("kind") == "threshold":
+        rec = measure_threshold(spec)
+    elif spec["library"] == "sb3":
+        rec = measure_sb3(spec)
+    else:
+        rec = measure_egac(spec)
+    rec.setdefault("kind", "throughput")
+    return {**rec, **machine_info(), "isolated": bool(spec.get("isolated", False))}
+
+
+# ------------------------------------------------------------------------ running
+def _git_state() -> str | None:
+    """Short commit of the checkout, ``+dirty`` where egac/ has uncommitted changes."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root,
+                             capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "egac"], cwd=root,
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if rev.returncode != 0:
+        return None
+    return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+def _base(spec: dict[str, Any]) -> dict[str, Any]:
+    """The identifying fields of a spec, for records that carry no measurement."""
+    keys = ("library", "algo", "variant", "num_envs", "utd", "kind")
+    return {k: spec.get(k) for k in keys}
+
+
+def _run_isolated(spec: dict[str, Any], timeout: float) -> dict[str, Any]:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)]
+    env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS=str(spec["threads"]))
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    except subprocess.TimeoutExpired:
+        return {**_base(spec), "steps_per_s": None, "error": f"timed out after {timeout:.0f} s"}
+    for line in reversed(proc.stdout.splitlines()):
+        if line.startswith(RECORD_TAG):
+            return json.loads(line[len(RECORD_TAG):])
+    tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
+    return {**_base(spec), "steps_per_s": None,
+            "error": f"exit {proc.returncode}: " + " | ".join(tail)}
+
+
+def _run_here(spec: dict[str, Any]) -> dict[str, Any]:
+    try:
+        return measure(spec)
+    except Exception as e:  # one failing configuration must not lose the rest
+        return {**_base(spec), "steps_per_s": None, "error": f"{type(e).__name__}: {e}"}
+
+
+def make_specs(args: argparse.Namespace) -> list[dict[str, Any]]:
+    common = {"steps": args.steps, "warmup": args.warmup, "repeats": args.repeats,
+              "batch_size": args.batch_size, "learning_starts": args.learning_starts,
+              "env_compile": args.env_compile, "set": list(args.set), "threads": args.threads,
+              "seed": args.seed, "isolated": args.isolate, "kind": "throughput"}
+    specs = []
+    if "egac" in args.libraries:
+        for algo in args.algos:
+            for variant in args.variants:
+                if algo == "sac" and variant == "nodrop":
+                    continue  # SAC's dropout is 0 already: the same run as "paper"
+                for n in args.num_envs:
+                    for utd in args.utd:
+                        specs.append({**common, "library": "egac", "algo": algo,
+                                      "variant": variant, "num_envs": n, "utd": utd})
+    if "sb3" in args.libraries:
+        for algo in (a for a in args.algos if a in SB3_ALGOS):
+            specs.append({**common, "library": "sb3", "algo": algo, "variant": "sb3",
+                          "num_envs": 1, "utd": 1.0, "sb3_net_arch": args.sb3_net_arch})
+    for algo in args.threshold_algos if args.threshold_pairs else ():
+        for n, utd in args.threshold_pairs:
+            specs.append({**common, "kind": "threshold", "library": "egac", "algo": algo,
+                          "variant": "paper", "num_envs": n, "utd": utd,
+                          "success_rate": args.success_rate, "min_episodes": args.min_episodes,
+                          "max_steps": args.max_steps})
+    return specs
+
+
+# ------------------------------------------------------------------------ reporting
+def _fmt(x: Any, spec: str, width: int) -> str:
+    return "-".rjust(width) if x is None else format(x, f">{width}{spec}")
+
+
+def format_table(records: list[dict[str, Any]]) -> str:
+    head = (f"{'library':<7} {'algo':<5} {'variant':<7} {'n':>3} {'utd':>5} {'steps/s':>8} "
+            f"{'(worst-best)':>13} {'env':>6} {'act':>6} {'buf':>6} {'update':>7} "
+            f"{'other':>6} {'upd/call':>8} {'floor':>6} {'x_floor':>7} {'gemm':>6} "
+            f"{'act1_us':>7} {'compile':>7} {'drop':>4}  actor / critic")
+    lines = [head, "-" * len(head)]
+    tput = [r for r in records if r.get("kind", "throughput") == "throughput"]
+    for r in tput:
+        ident = (f"{r['library']:<7} {r['algo']:<5} {r['variant']:<7} {r['num_envs']:>3} "
+                 f"{r['utd']:>5.2g}")
+        if r.get("absent"):
+            lines.append(f"{ident}  absent: {r['absent']}")
+            continue
+        if "error" in r:
+            lines.append(f"{ident}  error: {r['error']}")
+            continue
+        spread = f"({r['steps_per_s_worst']:.0f}-{r['steps_per_s_best']:.0f})"
+        lines.append(
+            f"{ident} {r['steps_per_s']:>8.1f} {spread:>13} {r['env_ms']:>6.2f} "
+            f"{r['act_ms']:>6.2f} {r['buffer_ms']:>6.2f} {r['update_ms']:>7.2f} "
+            f"{r['other_ms']:>6.2f} {r['update_call_ms']:>8.2f} {r['floor_ms']:>6.2f} "
+            f"{r['x_floor']:>7.2f} {r['gemm_ms']:>6.2f} {r['act1_us']:>7.0f} "
+            f"{r['compile_s']:>7.1f} {r['dropout']:>4.2g}  {r['actor']} / {r['critic']}")
+    ok = [r for r in tput if "error" not in r and not r.get("absent")]
+    sb3 = {r["algo"]: r for r in ok if r["library"] == "sb3"}
+    ratios = [(r, r["steps_per_s"] / sb3[r["algo"]]["steps_per_s"]) for r in ok
+              if r["library"] == "egac" and r["algo"] in sb3 and r["num_envs"] == 1
+              and r["utd"] == 1.0]
+    if ratios:
+        lines += ["", "egac / SB3 steps per second (same algo, one env, UTD 1, same run):"]
+        lines += [f"  {r['algo']:<5} {r['variant']:<7} {x:6.2f}x" for r, x in ratios]
+    thr = [r for r in records if r.get("kind") == "threshold"]
+    if thr:
+        lines += ["", "time to a training success rate of "
+                      f"{thr[0].get('success_rate_target', '?')} (egac, wall time incl. compiles):",
+                  f"  {'algo':<5} {'n':>3} {'utd':>5} {'reached':>7} {'steps':>7} "
+                  f"{'wall_s':>7} {'steps/s':>8} {'final_succ':>10}"]
+        for r in thr:
+            if "error" in r:
+                lines.append(f"  {r['algo']:<5} {r['num_envs']:>3} {r['utd']:>5.2g}  "
+                             f"error: {r['error']}")
+                continue
+            lines.append(
+                f"  {r['algo']:<5} {r['num_envs']:>3} {r['utd']:>5.2g} {r['reached']!s:>7} "
+                f"{_fmt(r['threshold_steps'], 'd', 7)} {_fmt(r['threshold_wall_s'], '.1f', 7)} "
+                f"{r['steps_per_s']:>8.1f} {_fmt(r['final_success_rate'], '.2f', 10)}")
+    measured = [r for r in records if "cpu_model" in r]
+    if measured:
+        r = measured[0]
+        loads = [x["loadavg"] for x in measured if x.get("loadavg") is not None]
+        lines += ["", f"ms are per env step (update/call: per update); floor = update FLOPs / "
+                      f"the measured (batch,256)x(256,256) GFLOP/s; gemm = the update's own "
+                      f"products. torch {r['torch']}, {r['cpu_model']}, {r['cores']} cores, "
+                      f"{r['threads']} thread(s), env compile "
+                      f"{'on' if r.get('env_compile') else 'off'}, load average "
+                      f"{min(loads, default=0):.1f}-{max(loads, default=0):.1f}, "
+                      f"{r['date'][:10]}"]
+    return "\n".join(lines)
+
+
+def _write_csv(path: Path, records: list[dict[str, Any]]) -> None:
+    fields: list[str] = []
+    for r in records:
+        fields += [k for k in r if k not in fields]
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows({k: json.dumps(v) if isinstance(v, list) else v for k, v in r.items()}
+                    for r in records)
+
+
+def median_round(rounds: list[dict[str, Any]]) -> dict[str, Any]:
+    """The round with the median ``steps_per_s`` (the lower middle for an even count),
+    with every round's figure beside it; a configuration's first record if none ran."""
+    ok = sorted((r for r in rounds if r.get("steps_per_s") is not None),
+                key=lambda r: r["steps_per_s"])
+    if not ok:
+        return rounds[0]
+    rec = dict(ok[(len(ok) - 1) // 2])
+    rec.update(rounds=len(rounds), steps_per_s_rounds=[r.get("steps_per_s") for r in rounds])
+    return rec
+
+
+def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    """Run the benchmark (CLI arguments as a list) and return its records."""
+    args = parse_args(argv)
+    if args.worker is not None:
+        print(RECORD_TAG + json.dumps(measure(json.loads(args.worker))), flush=True)
+        return []
+    have_sb3 = sb3_available()
+    specs, git = make_specs(args), _git_state()
+    # Throughput configurations run in interleaved rounds, so that a burst of load from
+    # other processes hits every contender alike; time-to-threshold runs once.
+    plan = [(r, i) for r in range(args.rounds) for i, spec in enumerate(specs)
+            if r == 0 or spec["kind"] == "throughput"]
+    runs: dict[int, list[dict[str, Any]]] = {i: [] for i in range(len(specs))}
+    records: list[dict[str, Any]] = []
+    for r, i in plan:
+        spec = specs[i]
+        what = (f"{spec['kind']} {spec['library']} {spec['algo']} {spec['variant']} "
+                f"num_envs={spec['num_envs']} utd={spec['utd']}")
+        print(f"... {what}" + (f" (round {r + 1}/{args.rounds})" if args.rounds > 1 else ""),
+              file=sys.stderr, flush=True)
+        if spec["library"] == "sb3" and not have_sb3:
+            rec = {**_base(spec), "steps_per_s": None, "absent": SB3_MISSING}
+        elif args.isolate:
+            rec = _run_isolated(spec, args.timeout)
+        else:
+            rec = _run_here(spec)
+        runs[i].append({**rec, "git": git})
+        records = [median_round(runs[j]) for j in range(len(specs)) if runs[j]]
+        if args.json:  # written as it goes, so a long run that is stopped keeps its results
+            args.json.write_text(json.dumps(records, indent=2) + "\n")
+    print(format_table(records))
+    if args.json:
+        args.json.write_text(json.dumps(records, indent=2) + "\n")
+    if args.csv:
+        _write_csv(args.csv, records)
+    return records
+
+
+if __name__ == "__main__":
+    main()
