@@ -12,12 +12,12 @@ gymnasium adapter (``gymnasium.make("egac/ARA-v0")``, the same env config) with
     python benchmarks/bench_train.py --libraries egac --algos ddpg --variants paper,sb3net
     python benchmarks/bench_train.py --num-envs 1,8 --utd 1,0.25 --libraries egac
     python benchmarks/bench_train.py --threshold-pairs 1:1,4:1,4:0.25 --threshold-algos ddpg
-    python benchmarks/bench_train.py --set algo.some_switch=true     # any egac override
+    python benchmarks/bench_train.py --set env.substeps=5           # any egac override
 
 Network shapes. egac's critic is split as in the paper's Fig. 5 (state 9-256-256 and
 action 3-256-256 branches, joined by 512-256-1), about twice the FLOPs of SB3's flat
-12-256-256-256-1 critic, and DDPG / Eg-ac use dropout 0.5. ``--variants`` picks what egac
-runs: ``paper`` (egac's critic, dropout 0.5 for DDPG and Eg-ac), ``nodrop`` (dropout 0)
+12-256-256-256-1 critic, and the paper's DDPG / Eg-ac use dropout 0.5. ``--variants`` picks
+what egac runs: ``paper`` (egac's critic, dropout 0.5 for DDPG and Eg-ac), ``nodrop`` (dropout 0)
 and ``sb3net`` (SB3's flat critic, dropout 0, unbounded Q: the same networks and FLOPs as
 SB3); everything else is egac's defaults. The ``actor`` / ``critic`` / ``drop`` columns
 spell out each row's shapes.

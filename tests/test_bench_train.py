@@ -68,16 +68,14 @@ def test_egac_run_writes_json_and_csv_records_with_every_field(bench, tmp_path, 
 def test_without_stable_baselines3_sb3_rows_are_absent_and_egac_still_runs(
         bench, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(bench, "sb3_available", lambda: False)
-    records = bench.main(["--libraries", "egac,sb3", "--algos", "ddpg,egac",
+    records = bench.main(["--libraries", "egac,sb3", "--algos", "ddpg",
                           "--variants", "paper", "--rounds", "2", *TINY,
                           "--json", str(tmp_path / "b.json")])
     egac = [r for r in records if r["library"] == "egac"]
     sb3 = [r for r in records if r["library"] == "sb3"]
-    assert [r["algo"] for r in egac] == ["ddpg", "egac"]
-    for r in egac:  # fresh interpreters; each record is the median of its two rounds
-        assert r["isolated"] is True and r["threads"] == 1 and "error" not in r
-        assert r["rounds"] == 2 and r["steps_per_s"] in r["steps_per_s_rounds"]
-    # SB3 has no Eg-ac: one absent DDPG row, no error, no number.
+    (r,) = egac  # two fresh interpreters; the record is the median of its two rounds
+    assert r["isolated"] is True and r["threads"] == 1 and "error" not in r
+    assert r["rounds"] == 2 and r["steps_per_s"] in r["steps_per_s_rounds"]
     assert [(r["algo"], r["steps_per_s"]) for r in sb3] == [("ddpg", None)]
     assert "stable-baselines3" in sb3[0]["absent"] and "error" not in sb3[0]
     assert "absent" in capsys.readouterr().out

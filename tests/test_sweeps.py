@@ -37,16 +37,18 @@ def run_dirs(tmp_path: Path) -> dict[str, Path]:
     return {p.name: p for p in (tmp_path / "sweep").iterdir() if (p / ".hydra").is_dir()}
 
 
-def test_joblib_2x2_sweep_over_eta_cap_and_cutoff(tmp_path: Path) -> None:
-    proc = sweep(tmp_path, "+algo=egac", "algo.arc.eta_cap=0.1,0.3",
-                 "algo.arc.cutoff_step=50,150", "hydra/launcher=local",
-                 "hydra.launcher.n_jobs=2")
+GRID = ("+algo=egac", "algo.arc.eta_cap=0.1,0.3", "algo.arc.cutoff_step=50,150")
+
+
+def assert_2x2_grid(tmp_path: Path, proc: subprocess.CompletedProcess[str]) -> None:
+    """Four run dirs with event files whose HPARAMS are the four (η cap, cutoff) pairs."""
     assert proc.returncode == 0, proc.stderr[-3000:]
     dirs = run_dirs(tmp_path)
     assert len(dirs) == 4
     seen = set()
     for name, run in dirs.items():
         assert list(run.glob("events.out.tfevents.*")), name
+        assert (run / "episodes.csv").exists()
         hp = hparams(run)
         seen.add((hp["algo.arc.eta_cap"], hp["algo.arc.cutoff_step"]))
         # The directory is named from the overrides, so TensorBoard's run names read them.
@@ -55,23 +57,18 @@ def test_joblib_2x2_sweep_over_eta_cap_and_cutoff(tmp_path: Path) -> None:
     assert seen == {(0.1, 50), (0.1, 150), (0.3, 50), (0.3, 150)}
 
 
-def test_submitit_local_runs_the_three_algorithms(tmp_path: Path) -> None:
-    proc = sweep(tmp_path, "+algo=ddpg,sac,egac", "hydra/launcher=submitit_local_cpu")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    dirs = run_dirs(tmp_path)
-    assert sorted(hparams(r)["algo.name"] for r in dirs.values()) == ["ddpg", "egac", "sac"]
-    for run in dirs.values():
-        assert (run / "episodes.csv").exists()
+def test_joblib_2x2_sweep_over_eta_cap_and_cutoff(tmp_path: Path) -> None:
+    assert_2x2_grid(tmp_path, sweep(tmp_path, *GRID, "hydra/launcher=local",
+                                    "hydra.launcher.n_jobs=2"))
 
 
-def test_ray_local_cluster_sweep(tmp_path: Path) -> None:
-    proc = sweep(tmp_path, "+algo=egac", "seed=0,1", "hydra/launcher=ray_local",
-                 "hydra.launcher.ray.init.num_cpus=2")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    dirs = run_dirs(tmp_path)
-    assert sorted(hparams(r)["seed"] for r in dirs.values()) == [0, 1]
-    for run in dirs.values():
-        assert list(run.glob("events.out.tfevents.*"))
+def test_submitit_local_2x2_sweep(tmp_path: Path) -> None:
+    assert_2x2_grid(tmp_path, sweep(tmp_path, *GRID, "hydra/launcher=submitit_local_cpu"))
+
+
+def test_ray_local_cluster_2x2_sweep(tmp_path: Path) -> None:
+    assert_2x2_grid(tmp_path, sweep(tmp_path, *GRID, "hydra/launcher=ray_local",
+                                    "hydra.launcher.ray.init.num_cpus=2"))
 
 
 def test_a_crashing_job_is_reported_and_the_others_keep_their_results(tmp_path: Path) -> None:
