@@ -73,10 +73,17 @@ class EgAC(Learner):
 
     # ------------------------------------------------------------------------- acting
     def act(self, obs: Tensor, global_step: int, explore: bool = True) -> Tensor:
-        """``(n, 9) -> (n, 3)``: the executed action A = a^μ ⊕ a^E (Eq. 4)."""
+        """``(n, 9) -> (n, 3)``: the executed action A = a^μ ⊕ a^E (Eq. 4).
+
+        Not exploring (evaluation), Eg-ac acts with its actor alone and leaves the
+        encourager's memory of e(k−1) untouched, so evaluating mid-training does not
+        disturb the next training step.
+        """
+        if not explore:
+            return self.ddpg.act(obs, global_step, False)
         a_mu = self.ddpg.act(obs, global_step, explore)
         a_e = self.encourager(obs)  # keeps e(k) for ė at the next step in every case
-        cap = self.arc.cap_at(global_step) if explore else 0.0
+        cap = self.arc.cap_at(global_step)
         if cap == 0.0:
             return a_mu
         eta = self.arc.sample(obs.shape[0], cap, obs.device, obs.dtype)
