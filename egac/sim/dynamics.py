@@ -101,11 +101,6 @@ def _gravity(geo, g_vec: Tensor) -> Tensor:
     return torch.stack((g1t * gt, g2h * gh + g2z * gz, g3h * gh + g3z * gz), -1)
 
 
-def _gravity_nominal(geo, gravity: float) -> Tensor:
-    g2z, g3z = geo[4], geo[6]
-    return torch.stack((torch.zeros_like(g2z), -gravity * g2z, -gravity * g3z), -1)
-
-
 def terms(q: Tensor, qd: Tensor, g_vec: Tensor, p: ArmParams) -> tuple[Tensor, ...]:
     """The non-zero entries of D, and B, G of Eq. 31 for ``q, q̇`` ``(..., 3)``.
 
@@ -143,15 +138,6 @@ def potential_energy(q: Tensor, p: ArmParams) -> Tensor:
     z2 = -p.r2 * s2
     z3 = -p.l2 * s2 - p.r3 * s23
     return p.gravity * (p.m2 * z2 + p.m3 * z3)
-
-
-def solve(d11: Tensor, d22: Tensor, d23: Tensor, d33, rhs: Tensor) -> Tensor:
-    """Solve D(q) x = rhs for the block-diagonal D (1 + 2×2 blocks) in closed form."""
-    r1, r2, r3 = rhs.unbind(-1)
-    inv_det = 1.0 / (d22 * d33 - d23 * d23)
-    return torch.stack(
-        (r1 / d11, (d33 * r2 - d23 * r3) * inv_det, (d22 * r3 - d23 * r2) * inv_det), -1
-    )
 
 
 def wrap_angle(x: Tensor) -> Tensor:
