@@ -80,6 +80,21 @@ class Actor(nn.Module):
     def forward(self, obs: Tensor) -> Tensor:
         return self.action_bound * torch.tanh(self.head(self.trunk(obs / self.obs_scale)))
 
+    @torch.no_grad()
+    def act(self, obs: Tensor) -> Tensor:
+        """μ(s) as in eval mode (dropout off), for acting: ``(n, obs_dim) -> (n, act_dim)``.
+
+        The same products as :meth:`forward` (``F.linear`` is ``addmm`` on 2-D inputs),
+        written as one chain without module calls or mode switches: bit for bit the eval
+        forward, several times faster for one env (Fig. 20's acting time).
+        """
+        h = obs / self.obs_scale
+        for layer in self.trunk:
+            if isinstance(layer, nn.Linear):
+                h = torch.addmm(layer.bias, h, layer.weight.t()).relu_()
+        h = torch.addmm(self.head.bias, h, self.head.weight.t())
+        return h.tanh_().mul_(self.action_bound)
+
 
 class Critic(nn.Module):
     """Action value Q(s, a) with separate state and action branches (Fig. 5).
@@ -189,7 +204,9 @@ class SquashedGaussianActor(nn.Module):
     returned *scaled* action by change of variables,
     log π(a|s) = log N(u; m, σ) − Σⱼ [log b + log(1 − tanh² uⱼ)];
     in deterministic mode u = m (a = b·tanh(m)) and ``log_prob`` is the density there.
-    Sampling noise is drawn from ``generator`` (the global RNG when ``None``).
+    Sampling noise is drawn from ``generator`` (the global RNG when ``None``), unless
+    ``eps (B, act_dim)``, the standard-normal draw itself, is given (the compiled update
+    draws it outside its graph).
     """
 
     def __init__(
@@ -218,12 +235,13 @@ class SquashedGaussianActor(nn.Module):
         return self.mean(h), lo + 0.5 * (hi - lo) * (torch.tanh(self.log_std(h)) + 1.0)
 
     def forward(
-        self, obs: Tensor, deterministic: bool = False, generator: torch.Generator | None = None
+        self, obs: Tensor, deterministic: bool = False, generator: torch.Generator | None = None,
+        eps: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         mean, log_std = self.dist_params(obs)
         if deterministic:
             eps = torch.zeros_like(mean)
-        else:
+        elif eps is None:
             eps = torch.randn(mean.shape, generator=generator, device=mean.device,
                               dtype=mean.dtype)
         u = mean + log_std.exp() * eps  # reparameterised: gradients flow through mean, σ

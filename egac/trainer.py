@@ -315,6 +315,9 @@ class Trainer:
         if act:
             values = torch.stack([v.float() for v in act.values()]).tolist()
             scalars.update(zip(act, values, strict=True))
+        compile_s = getattr(self.learner, "compile_seconds", None)
+        if compile_s is not None:  # the first compiled update; fps below includes it
+            scalars["time/compile_s"] = compile_s
         elapsed = time.perf_counter() - t_start
         scalars["time/fps"] = (self.global_step - step_start) / max(elapsed, 1e-9)
         scalars["time/episodes"] = float(self.logger.episodes)

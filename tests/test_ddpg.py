@@ -28,7 +28,8 @@ def _one_thread() -> Iterator[None]:
 def small_cfg(**kw: Any) -> DDPGConfig:
     base: dict[str, Any] = dict(actor_hidden=[32, 32], critic_state_hidden=[32],
                                 critic_action_hidden=[32], critic_joint_hidden=[32],
-                                batch_size=32, learning_starts=32, buffer_size=1000)
+                                batch_size=32, learning_starts=32, buffer_size=1000,
+                                compile=False)
     return DDPGConfig(**{**base, **kw})
 
 
@@ -112,42 +113,56 @@ def test_buffer_and_td_target_carry_termination_through_unchanged() -> None:
     torch.testing.assert_close(y, expected)
 
 
+class Shift:
+    """An ActionTransform that stands in for Eg-ac's ARC: a = 0.7μ + 0.3·c(s)."""
+
+    def __init__(self, detach: bool = False) -> None:
+        self.steps: list[int] = []
+        self.detach = detach
+
+    def inputs(self, batch: Batch, global_step: int) -> tuple[Tensor] | None:
+        self.steps.append(global_step)
+        return (torch.tanh(batch.obs[:, :ACT]) * BOUND,)
+
+    def __call__(self, o: Tensor, mu: Tensor, c: Tensor) -> Tensor:
+        if self.detach:
+            return mu.detach()  # cuts the actor's gradient: the actor must then not move
+        return 0.7 * mu + 0.3 * c
+
+
 def test_actor_loss_differentiates_through_the_action_transform() -> None:
     agent = DDPG(OBS, ACT, BOUND, small_cfg(dropout=0.0), seed=4)
-    obs = random_batch().obs
-    steps: list[int] = []
-
-    def blend(o: Tensor, mu: Tensor, step: int) -> Tensor:  # stands in for Eg-ac's ARC
-        steps.append(step)
-        return 0.7 * mu + 0.3 * torch.tanh(o[:, :ACT]) * BOUND
-
-    loss = compute_loss_pi(agent.actor, agent.critic, obs, 123, blend)
-    assert steps == [123]
+    batch = random_batch()
+    obs, shift = batch.obs, Shift()
+    tin = shift.inputs(batch, 123)
+    loss = compute_loss_pi(agent.actor, agent.critic, obs, shift, tin)
     with torch.no_grad():
-        expected = -agent.critic(obs, blend(obs, agent.actor(obs), 0)).mean()
+        expected = -agent.critic(obs, shift(obs, agent.actor(obs), *tin)).mean()
     torch.testing.assert_close(loss, expected)
     grads = torch.autograd.grad(loss, list(agent.actor.parameters()))
-    plain = torch.autograd.grad(compute_loss_pi(agent.actor, agent.critic, obs, 123),
+    plain = torch.autograd.grad(compute_loss_pi(agent.actor, agent.critic, obs),
                                 list(agent.actor.parameters()))
     assert all(g.abs().sum() > 0 for g in grads)
     # The chain rule through a = 0.7μ + c scales ∂L/∂μ by 0.7 (Eq. 8 through the blend).
     assert not torch.allclose(grads[-1], plain[-1])
+    # No inputs (the guide is off): exactly the plain loss.
+    torch.testing.assert_close(compute_loss_pi(agent.actor, agent.critic, obs, shift, None),
+                               compute_loss_pi(agent.actor, agent.critic, obs))
 
 
-def test_update_uses_action_transform_for_the_actor_loss_only() -> None:
-    calls: list[int] = []
-
-    def transform(o: Tensor, mu: Tensor, step: int) -> Tensor:
-        calls.append(step)
-        return mu.detach()  # cuts the actor's gradient: the actor must then not move
-
-    agent = DDPG(OBS, ACT, BOUND, small_cfg(dropout=0.0), action_transform=transform)
+@pytest.mark.parametrize("compiled", [False, True])
+def test_update_uses_action_transform_for_the_actor_loss_only(compiled: bool) -> None:
+    shift = Shift(detach=True)
+    agent = DDPG(OBS, ACT, BOUND, small_cfg(dropout=0.0, compile=compiled),
+                 action_transform=shift)
     actor_before, critic_before = params(agent.actor), params(agent.critic)
     agent.update(random_batch(), 777)
-    assert calls == [777]  # not in the TD target (Eq. 6 uses μ' alone)
+    assert shift.steps == [777]  # once per update; not in the TD target (Eq. 6: μ' alone)
     assert all(torch.equal(a, b) for a, b in zip(params(agent.actor), actor_before, strict=True))
     assert any(not torch.equal(a, b)
                for a, b in zip(params(agent.critic), critic_before, strict=True))
+    if compiled:
+        assert agent.compile_seconds is not None  # the compiled graph ran, no fallback
 
 
 @pytest.mark.parametrize("noise", ["uniform", "gaussian"])
@@ -188,9 +203,13 @@ def test_networks_act_in_eval_mode_update_in_train_mode_and_targets_stay_in_eval
     agent.update(random_batch(), 100)
     assert modes == {"actor": {True}, "critic": {True}, "actor_target": {False},
                      "critic_target": {False}}
+    # Acting is the eval-mode forward (dropout off), bit for bit, without a mode switch.
     obs = torch.randn(8, OBS)
-    assert torch.equal(agent.act(obs, 100, explore=False), agent.act(obs, 100, explore=False))
-    assert modes["actor"] == {True, False}
+    acted = agent.act(obs, 100, explore=False)
+    assert torch.equal(acted, agent.act(obs, 100, explore=False))
+    agent.actor.eval()
+    with torch.no_grad():
+        assert torch.equal(acted, agent.actor(obs))
 
 
 def test_state_dict_round_trip_reproduces_the_next_update_exactly() -> None:

@@ -22,7 +22,7 @@ from egac.sim.env import ARAEnv
 
 SMALL = {"actor_hidden": [32, 32, 32], "critic_state_hidden": [32, 32],
          "critic_action_hidden": [32, 32], "critic_joint_hidden": [32], "learning_starts": 64,
-         "batch_size": 64}
+         "batch_size": 64, "compile": False}
 
 
 def _obs(n=64, seed=0):
@@ -144,9 +144,11 @@ def test_actor_loss_differentiates_through_the_blend():
     cfg = EgACConfig(**SMALL, arc=ARCConfig(eta_cap=1.0, cutoff_step=10**6))
     agent = EgAC(9, 3, 0.05, cfg, seed=0)
     batch = _batch()
-    agent._batch = batch
+    blend = agent.ddpg.action_transform
+    inputs = blend.inputs(batch, 0)
+    assert inputs is not None and blend.inputs(batch, 10**6) is None  # off from the cutoff
     mu = agent.ddpg.actor(batch.obs)
-    blended = agent._blend_for_loss(batch.obs, mu, 0)
+    blended = blend(batch.obs, mu, *inputs)
     grad = torch.autograd.grad(blended.sum(), mu)[0]
     # With η ~ U[0, 1] the blend passes (1 − η)-ish of μ's gradient: nonzero, below 1.
     assert torch.isfinite(grad).all()

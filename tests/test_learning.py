@@ -109,6 +109,7 @@ def train_and_compare(algo: str, tmp_path: Path, *overrides: str
     learner, step = trainer.learner, trainer.global_step
     trained = evaluate(lambda obs: learner.act(obs, step, explore=False), cfg)
     random = evaluate(random_policy(cfg.env.action_bound), cfg)
+    trained["compile_seconds"] = getattr(learner, "compile_seconds", None)
     print(f"\n{algo}: trained {trained}\n{' ' * len(algo)}  random  {random}")
     return trained, random
 
@@ -119,15 +120,19 @@ def assert_learned(trained: dict[str, float], random: dict[str, float]) -> None:
 
 
 def test_ddpg_learns_to_reach_the_drifting_target(tmp_path: Path) -> None:
-    trained, random = train_and_compare("ddpg", tmp_path, "seed=0", "train.total_steps=3000")
+    # The eager update here, the compiled one (the default) for Eg-ac below.
+    trained, random = train_and_compare("ddpg", tmp_path, "seed=0", "train.total_steps=3000",
+                                        "algo.compile=false")
     assert_learned(trained, random)
 
 
 def test_sac_learns_to_reach_the_drifting_target(tmp_path: Path) -> None:
-    trained, random = train_and_compare("sac", tmp_path, "seed=0", "train.total_steps=3000")
+    trained, random = train_and_compare("sac", tmp_path, "seed=0", "train.total_steps=3000",
+                                        "algo.compile=false")
     assert_learned(trained, random)
 
 
 def test_egac_learns_to_reach_the_drifting_target(tmp_path: Path) -> None:
     trained, random = train_and_compare("egac", tmp_path, "seed=0", "train.total_steps=3000")
+    assert trained["compile_seconds"] is not None, "the compiled update fell back to eager"
     assert_learned(trained, random)

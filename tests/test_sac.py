@@ -29,7 +29,8 @@ def _one_thread() -> Iterator[None]:
 def small_cfg(**kw: Any) -> SACConfig:
     base: dict[str, Any] = dict(actor_hidden=[32, 32], critic_state_hidden=[32],
                                 critic_action_hidden=[32], critic_joint_hidden=[32],
-                                batch_size=32, learning_starts=32, buffer_size=1000)
+                                batch_size=32, learning_starts=32, buffer_size=1000,
+                                compile=False)
     return SACConfig(**{**base, **kw})
 
 

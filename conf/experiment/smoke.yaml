@@ -10,6 +10,7 @@ train:
   checkpoint_interval: 0
   progress_bar: false
 algo:
+  compile: false  # compiling takes longer than these runs
   learning_starts: 100
   actor_hidden: [16, 16, 16]
   critic_state_hidden: [16, 16]

@@ -8,19 +8,25 @@ Eg-ac composes this class rather than copying it (``egac/algos/egac.py``):
 
 - acting: :meth:`DDPG.actor_action` gives the actor's noisy action μ(s) + g(t) alone, which
   Eg-ac blends with its encourager before execution;
-- learning: ``action_transform(obs, mu, global_step)``, when set, maps μ(s) inside
+- learning: an :class:`ActionTransform`, when set, maps μ(s) inside
   :func:`compute_loss_pi`, so the actor loss (Eq. 8-9) differentiates through the blend.
+
+With ``algo.compile`` (default on) the update runs as one compiled graph
+(:mod:`egac.algos.fast`): the same losses and Adam, to rounding, several times fewer
+kernel launches.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from torch import Tensor, nn
+from torch.func import functional_call, grad_and_value
 
+from egac.algos import fast
 from egac.algos.base import (
     Learner,
     check,
@@ -33,8 +39,23 @@ from egac.algos.base import (
 from egac.buffer import Batch
 from egac.nets import Actor, Critic
 
-ActionTransform = Callable[[Tensor, Tensor, int], Tensor]
-"""``(obs (B, obs_dim), mu (B, act_dim), global_step) -> action (B, act_dim)``, differentiable."""
+
+class ActionTransform(Protocol):
+    """Maps the actor's μ(s) before the critic scores it in the actor loss (Eg-ac's blend).
+
+    Split in two so that the compiled update stays a pure function of tensors: whatever
+    is random or depends on the step is drawn eagerly by :meth:`inputs`, the
+    differentiable map is :meth:`__call__`.
+    """
+
+    def inputs(self, batch: Batch, global_step: int) -> tuple[Tensor, ...] | None:
+        """Tensors the map needs for this update, or ``None`` for the identity."""
+        ...
+
+    def __call__(self, obs: Tensor, mu: Tensor, *inputs: Tensor) -> Tensor:
+        """``(obs (B, obs_dim), mu (B, act_dim), *inputs) -> action (B, act_dim)``."""
+        ...
+
 
 NOISE_KINDS = ("uniform", "gaussian")
 
@@ -90,6 +111,10 @@ class DDPGConfig:
     """Length scale [m] of the network inputs: actor and critic see obs / obs_scale, so
     positions and velocities of the 0.35 m arm are O(1), as the critic's actions are
     (not in the paper; README "Learning on the ARA task")."""
+    compile: bool = True
+    """Run each update as one ``torch.compile`` d graph (egac/algos/fast.py): the same
+    arithmetic to rounding, a one-off compile of some seconds, falls back to eager with a
+    warning if compiling fails."""
 
     def validate(self, prefix: str = "algo") -> None:
         """Raise ``ValueError("<prefix>.<key>: ...")`` for the first bad value."""
@@ -115,21 +140,24 @@ def compute_q_target(actor_target: nn.Module, critic_target: nn.Module, batch: B
     return batch.reward + gamma * (1.0 - batch.terminated) * q_next
 
 
-def compute_loss_q(critic: nn.Module, batch: Batch, q_target: Tensor) -> Tensor:
+def compute_loss_q(critic: Callable[[Tensor, Tensor], Tensor], batch: Batch,
+                   q_target: Tensor) -> Tensor:
     """Eq. 7: mean squared TD error (1/X) Σ (y_i − Q(s_i, a_i))², a 0-d tensor."""
     return (critic(batch.obs, batch.action) - q_target).pow(2).mean()
 
 
-def compute_loss_pi(actor: nn.Module, critic: nn.Module, obs: Tensor, global_step: int,
-                    action_transform: ActionTransform | None = None) -> Tensor:
+def compute_loss_pi(actor: Callable[[Tensor], Tensor], critic: Callable[[Tensor, Tensor], Tensor],
+                    obs: Tensor, action_transform: ActionTransform | None = None,
+                    transform_inputs: tuple[Tensor, ...] | None = None) -> Tensor:
     """Eq. 8-9: Loss_a = −(1/X) Σ Q(s_i, a_i) with a_i = μ(s_i), or transform(s_i, μ(s_i)).
 
     Minimising −Q is gradient ascent on Q; the gradient reaches θ^μ through a_i (and, for
-    Eg-ac, through the ARC blend μ(s) ⊕ E(s) that ``action_transform`` applies).
+    Eg-ac, through the ARC blend μ(s) ⊕ E(s) that ``action_transform`` applies when its
+    ``transform_inputs`` are not ``None``).
     """
     action = actor(obs)
-    if action_transform is not None:
-        action = action_transform(obs, action, global_step)
+    if action_transform is not None and transform_inputs is not None:
+        action = action_transform(obs, action, *transform_inputs)
     return -critic(obs, action).mean()
 
 
@@ -190,9 +218,20 @@ class DDPG(Learner):
         self._noise_uniform = cfg.noise == "uniform"
         self._noise_scale = cfg.noise_scale
         self._actor_params = list(self.actor.parameters())
+        self._param_names = ([n for n, _ in self.actor.named_parameters()],
+                             [n for n, _ in self.critic.named_parameters()])
         self._online_params = [*self.actor.parameters(), *self.critic.parameters()]
         self._target_params = [*self.actor_target.parameters(),
                                *self.critic_target.parameters()]
+        self._step: fast.CompiledStep | None = (
+            fast.CompiledStep(self._functional_update, self._eager_update, "DDPG update")
+            if cfg.compile else None)
+        self._adam: tuple[fast.AdamView, fast.AdamView] | None = None  # built lazily
+
+    @property
+    def compile_seconds(self) -> float | None:
+        """Wall time of the first compiled update (None before it, or when eager)."""
+        return None if self._step is None else self._step.compile_seconds
 
     # ----------------------------------------------------------------------------- acting
     @torch.no_grad()
@@ -208,8 +247,7 @@ class DDPG(Learner):
         Eq. 1's noise g(t): uniform in ±noise_scale (setting 7) or Gaussian; the noisy
         action is clipped to [−b, b]. No warm-up here: this is the actor alone.
         """
-        self.actor.eval()
-        mu = self.actor(obs)
+        mu = self.actor.act(obs)
         if not explore or self._noise_scale == 0.0:
             return mu
         if self._noise_uniform:
@@ -233,23 +271,75 @@ class DDPG(Learner):
 
         Returns detached 0-d tensors ``critic_loss`` and ``actor_loss`` (no host sync).
         """
-        self.actor.train()
-        self.critic.train()
+        fast.mode(self.actor, True)
+        fast.mode(self.critic, True)
+        tin = (self.action_transform.inputs(batch, global_step)
+               if self.action_transform is not None else None)
+        args = (batch.obs, batch.action, batch.reward, batch.next_obs, batch.terminated,
+                *(tin or ()))
+        if self._step is None:
+            loss_q, loss_pi = self._eager_update(*args)
+        else:
+            if self._adam is None:
+                self._adam = (fast.AdamView(self.actor_opt), fast.AdamView(self.critic_opt))
+            loss_q, loss_pi = self._step(*args)
+        return {"critic_loss": loss_q, "actor_loss": loss_pi}
+
+    def _eager_update(self, obs: Tensor, action: Tensor, reward: Tensor, next_obs: Tensor,
+                      terminated: Tensor, *tin: Tensor) -> tuple[Tensor, Tensor]:
+        """The update with autograd and ``torch.optim.Adam``; (critic loss, actor loss)."""
+        batch = Batch(obs, action, reward, next_obs, terminated)
         q_target = compute_q_target(self.actor_target, self.critic_target, batch, self._gamma)
         loss_q = compute_loss_q(self.critic, batch, q_target)
         self.critic_opt.zero_grad(set_to_none=True)
         loss_q.backward()
         self.critic_opt.step()
 
-        loss_pi = compute_loss_pi(self.actor, self.critic, batch.obs, global_step,
-                                  self.action_transform)
+        loss_pi = compute_loss_pi(self.actor, self.critic, obs, self.action_transform,
+                                  tin or None)
         self.actor_opt.zero_grad(set_to_none=True)
         # Gradients for θ^μ only: the critic is differentiated through, not updated.
         loss_pi.backward(inputs=self._actor_params)
         self.actor_opt.step()
 
         soft_update(self._target_params, self._online_params, self._tau)
-        return {"critic_loss": loss_q.detach(), "actor_loss": loss_pi.detach()}
+        return loss_q.detach(), loss_pi.detach()
+
+    def _functional_update(self, obs: Tensor, action: Tensor, reward: Tensor,
+                           next_obs: Tensor, terminated: Tensor,
+                           *tin: Tensor) -> tuple[Tensor, Tensor]:
+        """:meth:`_eager_update` as a pure function, compiled whole by :mod:`egac.algos.fast`.
+
+        The same equations: ∇ by ``torch.func`` over ``functional_call`` of the online
+        networks, Adam by :func:`egac.algos.fast.adam_step` on the optimisers' own state.
+        """
+        assert self._adam is not None
+        actor_adam, critic_adam = self._adam
+        actor_state, critic_state = actor_adam.tensors(), critic_adam.tensors()
+        batch = Batch(obs, action, reward, next_obs, terminated)
+        a_names, c_names = self._param_names
+        q_target = compute_q_target(self.actor_target, self.critic_target, batch, self._gamma)
+
+        def loss_q(cparams: dict[str, Tensor]) -> Tensor:
+            return compute_loss_q(lambda o, a: functional_call(self.critic, cparams, (o, a)),
+                                  batch, q_target)
+
+        cparams = {n: critic_state[0][i].detach() for i, n in enumerate(c_names)}
+        grads_q, value_q = grad_and_value(loss_q)(cparams)
+        fast.adam_step(critic_adam, critic_state, [grads_q[n] for n in c_names])
+
+        def loss_pi(aparams: dict[str, Tensor], cparams: dict[str, Tensor]) -> Tensor:
+            return compute_loss_pi(
+                lambda o: functional_call(self.actor, aparams, (o,)),
+                lambda o, a: functional_call(self.critic, cparams, (o, a)),
+                obs, self.action_transform, tin or None)
+
+        aparams = {n: actor_state[0][i].detach() for i, n in enumerate(a_names)}
+        cparams = {n: critic_state[0][i].detach() for i, n in enumerate(c_names)}
+        grads_pi, value_pi = grad_and_value(loss_pi)(aparams, cparams)
+        fast.adam_step(actor_adam, actor_state, [grads_pi[n] for n in a_names])
+        soft_update(self._target_params, self._online_params, self._tau)
+        return value_q.detach(), value_pi.detach()
 
     # -------------------------------------------------------------------------- checkpoint
     def state_dict(self) -> dict[str, Any]:
@@ -271,4 +361,5 @@ class DDPG(Learner):
         self.critic_target.load_state_dict(sd["critic_target"])
         self.actor_opt.load_state_dict(sd["actor_opt"])
         self.critic_opt.load_state_dict(sd["critic_opt"])
+        self._adam = None  # load_state_dict replaced the optimisers' state tensors
         self.generator.set_state(sd["generator"].cpu())

@@ -50,6 +50,30 @@ class EgACConfig(DDPGConfig):
         self.hrlp.validate(f"{prefix}.hrlp")
 
 
+class GuideBlend:
+    """The blend μ(s) ⊕ E(s) inside DDPG's actor loss (an :class:`ActionTransform`).
+
+    :meth:`inputs` draws what the blend needs for one update — the encourager's action on
+    the replayed transition, with ė = e(s_{i+1}) − e(s_i), and η from the ARC's generator
+    — or ``None`` once the guide is off (then the loss is exactly DDPG's).
+    """
+
+    def __init__(self, encourager: Encourager, arc: ARC, bound: float):
+        self.encourager, self.arc, self.bound = encourager, arc, float(bound)
+
+    def inputs(self, batch: Batch, global_step: int) -> tuple[Tensor, Tensor] | None:
+        cap = self.arc.cap_at(global_step)
+        if cap == 0.0:
+            return None
+        e = tracking_error(batch.obs)
+        a_e = self.encourager.action(e, tracking_error(batch.next_obs) - e)
+        eta = self.arc.sample(batch.obs.shape[0], cap, batch.obs.device, batch.obs.dtype)
+        return a_e, eta
+
+    def __call__(self, obs: Tensor, mu: Tensor, a_e: Tensor, eta: Tensor) -> Tensor:
+        return joint_blend(obs[:, 0:3], mu, a_e, eta, self.bound)
+
+
 class EgAC(Learner):
     """Eg-ac learner; same constructor and protocol as :class:`DDPG`."""
 
@@ -59,14 +83,13 @@ class EgAC(Learner):
         cfg = cfg if cfg is not None else EgACConfig()
         cfg.validate()
         self.cfg = cfg
-        self.ddpg = DDPG(obs_dim, act_dim, action_bound, cfg, device, seed,
-                         action_transform=self._blend_for_loss)
+        self.ddpg = DDPG(obs_dim, act_dim, action_bound, cfg, device, seed)
         self.device = self.ddpg.device
         self.action_bound = float(action_bound)
         self.encourager = Encourager(cfg.encourager, action_bound)
         self.arc = ARC(cfg.arc, self.device, seed)
         self.hrlp = HRLP(cfg.hrlp, cfg.gamma)
-        self._batch: Batch | None = None
+        self.ddpg.action_transform = GuideBlend(self.encourager, self.arc, self.action_bound)
         self._eta_sum = torch.zeros((), device=self.device)
         self._share_sum = torch.zeros((), device=self.device)
         self._count = 0
@@ -120,22 +143,13 @@ class EgAC(Learner):
         return self.hrlp(obs, next_obs, reward, terminated)
 
     # ----------------------------------------------------------------------- learning
-    def _blend_for_loss(self, obs: Tensor, mu: Tensor, global_step: int) -> Tensor:
-        cap = self.arc.cap_at(global_step)
-        if cap == 0.0 or self._batch is None:
-            return mu  # guide off: exactly DDPG's actor loss
-        e = tracking_error(obs)
-        a_e = self.encourager.action(e, tracking_error(self._batch.next_obs) - e)
-        eta = self.arc.sample(obs.shape[0], cap, obs.device, obs.dtype)
-        return joint_blend(obs[:, 0:3], mu, a_e, eta, self.action_bound)
-
     def update(self, batch: Batch, global_step: int) -> dict[str, Tensor]:
         """DDPG's update (Eq. 6-11) with the actor loss through the blend while it is on."""
-        self._batch = batch
-        try:
-            return self.ddpg.update(batch, global_step)
-        finally:
-            self._batch = None
+        return self.ddpg.update(batch, global_step)
+
+    @property
+    def compile_seconds(self) -> float | None:
+        return self.ddpg.compile_seconds
 
     # --------------------------------------------------------------------- checkpoint
     def state_dict(self) -> dict[str, Any]:

@@ -16,12 +16,15 @@ b = 0.05, d = 3); :class:`SAC` adds d·log b back. Without this the default targ
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 from torch import Tensor, nn
+from torch.func import functional_call, grad_and_value, vjp
 
+from egac.algos import fast
 from egac.algos.base import (
     Learner,
     check,
@@ -79,6 +82,8 @@ class SACConfig:
     """Critic output bound; null (default) for unbounded: soft Q values include −α·log π."""
     obs_scale: float = 0.1
     """Length scale [m] of the network inputs, as DDPG's ``obs_scale``."""
+    compile: bool = True
+    """Run each update as one compiled graph, as DDPG's ``compile``."""
 
     def validate(self, prefix: str = "algo") -> None:
         """Raise ``ValueError("<prefix>.<key>: ...")`` for the first bad value."""
@@ -108,26 +113,28 @@ def compute_loss_ent_coef(log_ent_coef: Tensor, log_prob: Tensor, target_entropy
 @torch.no_grad()
 def compute_q_target(actor: nn.Module, critic_target: nn.Module, batch: Batch, gamma: float,
                      ent_coef: Tensor, log_scale: float,
-                     generator: torch.Generator) -> Tensor:
+                     generator: torch.Generator | None, eps: Tensor | None = None) -> Tensor:
     """Soft TD target y = r + γ(1 − d)(min_k Q'_k(s', a') − α log π(a'|s')), a' ~ π(s').
 
     SAC has no target policy: a' comes from the online policy. As in DDPG, only
     ``terminated`` stops the bootstrap; truncated transitions bootstrap from the true
-    final observation. ``(B,)``.
+    final observation. ``(B,)``. ``eps``: the policy's normal draw for a', if drawn already.
     """
-    next_action, next_log_prob = actor(batch.next_obs, generator=generator)
+    next_action, next_log_prob = actor(batch.next_obs, generator=generator, eps=eps)
     q1, q2 = critic_target(batch.next_obs, next_action)
     soft_q = torch.minimum(q1, q2) - ent_coef * (next_log_prob + log_scale)
     return batch.reward + gamma * (1.0 - batch.terminated) * soft_q
 
 
-def compute_loss_q(critic: nn.Module, batch: Batch, q_target: Tensor) -> Tensor:
+def compute_loss_q(critic: Callable[[Tensor, Tensor], tuple[Tensor, Tensor]], batch: Batch,
+                   q_target: Tensor) -> Tensor:
     """Mean of the two critics' squared TD errors (comparable to DDPG's Eq. 7)."""
     q1, q2 = critic(batch.obs, batch.action)
     return 0.5 * ((q1 - q_target).pow(2).mean() + (q2 - q_target).pow(2).mean())
 
 
-def compute_loss_pi(critic: nn.Module, obs: Tensor, action: Tensor, log_prob: Tensor,
+def compute_loss_pi(critic: Callable[[Tensor, Tensor], tuple[Tensor, Tensor]], obs: Tensor,
+                    action: Tensor, log_prob: Tensor,
                     ent_coef: Tensor) -> Tensor:
     """Policy loss E[α log π(a|s) − min_k Q_k(s, a)], a = reparameterised sample of π(s)."""
     q1, q2 = critic(obs, action)
@@ -197,6 +204,17 @@ class SAC(Learner):
         self._actor_params = list(self.actor.parameters())
         self._critic_params = list(self.critic.parameters())
         self._target_params = list(self.critic_target.parameters())
+        self._param_names = ([n for n, _ in self.actor.named_parameters()],
+                             [n for n, _ in self.critic.named_parameters()])
+        self._step: fast.CompiledStep | None = (
+            fast.CompiledStep(self._functional_update, self._eager_update, "SAC update")
+            if cfg.compile else None)
+        self._adam: tuple[fast.AdamView, ...] | None = None  # built lazily
+
+    @property
+    def compile_seconds(self) -> float | None:
+        """Wall time of the first compiled update (None before it, or when eager)."""
+        return None if self._step is None else self._step.compile_seconds
 
     # ----------------------------------------------------------------------------- acting
     @torch.no_grad()
@@ -211,16 +229,36 @@ class SAC(Learner):
         ``learning_starts``, then a sample of π(s) (explore) or b·tanh(mean) (not)."""
         if explore and global_step < self._learning_starts:
             return self.random_action(obs.shape[0])
-        self.actor.eval()
+        fast.mode(self.actor, False)
         action, _ = self.actor(obs, deterministic=not explore, generator=self.generator)
         return action
 
     # ---------------------------------------------------------------------------- learning
     def update(self, batch: Batch, global_step: int) -> dict[str, Tensor]:
         """One α, critic, actor and Polyak step; detached 0-d metrics (no host sync)."""
-        self.actor.train()
-        self.critic.train()
-        action_pi, log_prob_pi = self.actor(batch.obs, generator=self.generator)
+        fast.mode(self.actor, True)
+        fast.mode(self.critic, True)
+        args = (batch.obs, batch.action, batch.reward, batch.next_obs, batch.terminated)
+        if self._step is None:
+            return self._eager_update(*args)
+        if self._adam is None:
+            opts = [self.actor_opt, self.critic_opt]
+            if self.ent_coef_opt is not None:
+                opts.append(self.ent_coef_opt)
+            self._adam = tuple(fast.AdamView(o) for o in opts)
+        # The policy's two normal draws, in the order the eager update makes them: π(s)
+        # for the actor and α losses, then a' ~ π(s') for the target.
+        shape = batch.action.shape
+        eps_pi = torch.randn(shape, generator=self.generator, device=self.device)
+        eps_next = torch.randn(shape, generator=self.generator, device=self.device)
+        return self._step(*args, eps_pi, eps_next)
+
+    def _eager_update(self, obs: Tensor, action: Tensor, reward: Tensor, next_obs: Tensor,
+                      terminated: Tensor, eps_pi: Tensor | None = None,
+                      eps_next: Tensor | None = None) -> dict[str, Tensor]:
+        """The update with autograd and ``torch.optim.Adam``."""
+        batch = Batch(obs, action, reward, next_obs, terminated)
+        action_pi, log_prob_pi = self.actor(obs, generator=self.generator, eps=eps_pi)
         log_prob_pi = log_prob_pi + self._log_scale
 
         metrics: dict[str, Tensor] = {}
@@ -234,19 +272,80 @@ class SAC(Learner):
             metrics["ent_coef_loss"] = loss_ent.detach()
 
         q_target = compute_q_target(self.actor, self.critic_target, batch, self._gamma,
-                                    ent_coef, self._log_scale, self.generator)
+                                    ent_coef, self._log_scale, self.generator, eps_next)
         loss_q = compute_loss_q(self.critic, batch, q_target)
         self.critic_opt.zero_grad(set_to_none=True)
         loss_q.backward(inputs=self._critic_params)
         self.critic_opt.step()
 
-        loss_pi = compute_loss_pi(self.critic, batch.obs, action_pi, log_prob_pi, ent_coef)
+        loss_pi = compute_loss_pi(self.critic, obs, action_pi, log_prob_pi, ent_coef)
         self.actor_opt.zero_grad(set_to_none=True)
         loss_pi.backward(inputs=self._actor_params)
         self.actor_opt.step()
 
         soft_update(self._target_params, self._critic_params, self._tau)
         metrics.update(critic_loss=loss_q.detach(), actor_loss=loss_pi.detach(),
+                       ent_coef=ent_coef)
+        return metrics
+
+    def _functional_update(self, obs: Tensor, action: Tensor, reward: Tensor,
+                           next_obs: Tensor, terminated: Tensor, eps_pi: Tensor,
+                           eps_next: Tensor) -> dict[str, Tensor]:
+        """:meth:`_eager_update` as a pure function, compiled whole (egac/algos/fast.py).
+
+        π(s) is evaluated once, before the critic step, as in eager mode: its vector-
+        Jacobian product carries the actor loss's gradient back after the critic step.
+        """
+        assert self._adam is not None
+        views = self._adam
+        states = [v.tensors() for v in views]
+        batch = Batch(obs, action, reward, next_obs, terminated)
+        a_names, c_names = self._param_names
+        aparams = {n: states[0][0][i].detach() for i, n in enumerate(a_names)}
+
+        def policy(ap: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+            return functional_call(self.actor, ap, (obs,), {"eps": eps_pi})
+
+        (action_pi, log_prob_raw), policy_vjp = vjp(policy, aparams)
+        log_prob_pi = log_prob_raw + self._log_scale
+
+        metrics: dict[str, Tensor] = {}
+        ent_coef = self.log_ent_coef.detach().exp()
+        if self.ent_coef_opt is not None:
+            log_alpha = states[2][0][0]
+            g_ent, loss_ent = grad_and_value(compute_loss_ent_coef)(
+                log_alpha.detach(), log_prob_pi.detach(), self.target_entropy)
+            fast.adam_step(views[2], states[2], [g_ent])
+            metrics["ent_coef_loss"] = loss_ent.detach()
+
+        with torch.no_grad():
+            q_target = compute_q_target(
+                lambda o, generator, eps: functional_call(self.actor, aparams, (o,),
+                                                          {"eps": eps}),
+                self.critic_target, batch, self._gamma, ent_coef, self._log_scale, None,
+                eps_next)
+
+        def loss_q(cp: dict[str, Tensor]) -> Tensor:
+            return compute_loss_q(lambda o, a: functional_call(self.critic, cp, (o, a)),
+                                  batch, q_target)
+
+        cparams = {n: states[1][0][i].detach() for i, n in enumerate(c_names)}
+        grads_q, value_q = grad_and_value(loss_q)(cparams)
+        fast.adam_step(views[1], states[1], [grads_q[n] for n in c_names])
+
+        cparams = {n: states[1][0][i].detach() for i, n in enumerate(c_names)}
+
+        def loss_pi(a: Tensor, lp: Tensor) -> Tensor:
+            return compute_loss_pi(lambda o, x: functional_call(self.critic, cparams, (o, x)),
+                                   obs, a, lp + self._log_scale, ent_coef)
+
+        (g_action, g_log_prob), value_pi = grad_and_value(loss_pi, argnums=(0, 1))(
+            action_pi.detach(), log_prob_raw.detach())
+        (grads_pi,) = policy_vjp((g_action, g_log_prob))
+        fast.adam_step(views[0], states[0], [grads_pi[n] for n in a_names])
+
+        soft_update(self._target_params, self._critic_params, self._tau)
+        metrics.update(critic_loss=value_q.detach(), actor_loss=value_pi.detach(),
                        ent_coef=ent_coef)
         return metrics
 
@@ -275,4 +374,5 @@ class SAC(Learner):
             self.log_ent_coef.copy_(sd["log_ent_coef"])
         if self.ent_coef_opt is not None:
             self.ent_coef_opt.load_state_dict(sd["ent_coef_opt"])
+        self._adam = None  # load_state_dict replaced the optimisers' state tensors
         self.generator.set_state(sd["generator"].cpu())

@@ -1,0 +1,175 @@
+"""The compiled update (egac/algos/fast.py) computes what the eager update computes.
+
+Compiled kernels reorder floating-point sums, so the comparison is to rounding (float32
+updates agree to ~1e-7 per step; Adam turns that into ~lr where a gradient is exactly
+rounding noise, which takes many more steps than these tests make). Dropout masks must be
+identical: the compiled graph draws them from the global RNG as eager mode does.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+import torch
+from torch import Tensor
+
+from egac.algos import DDPG, SAC, DDPGConfig, SACConfig
+from egac.algos.egac import EgAC, EgACConfig
+from egac.algos.guide import ARCConfig
+from egac.buffer import Batch
+
+OBS, ACT, BOUND = 9, 3, 0.05
+NETS: dict[str, Any] = dict(actor_hidden=[32, 32], critic_state_hidden=[32],
+                            critic_action_hidden=[32], critic_joint_hidden=[32],
+                            batch_size=32, learning_starts=32, buffer_size=1000)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread() -> Iterator[None]:
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def batch(seed: int, n: int = 32) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    return Batch(obs=0.1 * torch.randn(n, OBS, generator=g),
+                 action=(torch.rand(n, ACT, generator=g) * 2 - 1) * BOUND,
+                 reward=-torch.rand(n, generator=g),
+                 next_obs=0.1 * torch.randn(n, OBS, generator=g),
+                 terminated=(torch.rand(n, generator=g) < 0.3).float())
+
+
+def make(algo: str, compiled: bool, **kw: Any) -> DDPG | SAC | EgAC:
+    if algo == "ddpg":
+        return DDPG(OBS, ACT, BOUND, DDPGConfig(**NETS, compile=compiled, **kw), seed=5)
+    if algo == "sac":
+        return SAC(OBS, ACT, BOUND, SACConfig(**NETS, compile=compiled, **kw), seed=5)
+    return EgAC(OBS, ACT, BOUND, EgACConfig(**NETS, compile=compiled, **kw), seed=5)
+
+
+def run(learner: DDPG | SAC | EgAC, steps: list[int]) -> list[dict[str, Tensor]]:
+    torch.manual_seed(123)  # the global RNG that dropout draws from
+    return [learner.update(batch(i), step) for i, step in enumerate(steps)]
+
+
+def state(learner: DDPG | SAC | EgAC) -> dict[str, Tensor]:
+    inner = getattr(learner, "ddpg", learner)
+    out = {f"actor.{k}": v for k, v in inner.actor.state_dict().items()}
+    out |= {f"critic.{k}": v for k, v in inner.critic.state_dict().items()}
+    out |= {f"critic_target.{k}": v for k, v in inner.critic_target.state_dict().items()}
+    for name, opt in (("actor_opt", inner.actor_opt), ("critic_opt", inner.critic_opt)):
+        for i, st in enumerate(opt.state.values()):
+            out |= {f"{name}.{i}.{k}": v for k, v in st.items()}
+    if isinstance(inner, SAC):
+        out["log_ent_coef"] = inner.log_ent_coef.detach()
+    return out
+
+
+CASES = [
+    pytest.param("ddpg", {"dropout": 0.5}, [100] * 4, id="ddpg-dropout"),
+    pytest.param("sac", {}, [100] * 4, id="sac-auto-alpha"),
+    # The guide on for two updates, then past the cutoff (a second graph without the blend).
+    pytest.param("egac", {"arc": ARCConfig(eta_cap=0.5, cutoff_step=102)}, [100, 101, 102, 103],
+                 id="egac-guided-then-off"),
+]
+
+
+@pytest.mark.parametrize(("algo", "kw", "steps"), CASES)
+def test_compiled_update_matches_the_eager_update(algo: str, kw: dict[str, Any],
+                                                  steps: list[int]) -> None:
+    eager, compiled = make(algo, False, **kw), make(algo, True, **kw)
+    m_eager, m_compiled = run(eager, steps), run(compiled, steps)
+    assert compiled.compile_seconds is not None and compiled.compile_seconds > 0
+    for a, b in zip(m_eager, m_compiled, strict=True):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert b[k].shape == () and not b[k].requires_grad
+            torch.testing.assert_close(b[k], a[k], rtol=1e-5, atol=1e-6, msg=k)
+    s_eager, s_compiled = state(eager), state(compiled)
+    assert s_eager.keys() == s_compiled.keys()
+    for k, v in s_eager.items():
+        torch.testing.assert_close(s_compiled[k], v, rtol=1e-5, atol=1e-5, msg=k)
+    # It learned: the parameters moved (the comparison above is not between two no-ops).
+    fresh = state(make(algo, False, **kw))
+    assert any(not torch.equal(fresh[k], v) for k, v in s_compiled.items() if "actor." in k)
+
+
+def snapshot(learner: DDPG) -> bytes:
+    """A copy of the checkpoint (state_dict() holds the live tensors), as a file holds it."""
+    f = io.BytesIO()
+    torch.save(learner.state_dict(), f)
+    return f.getvalue()
+
+
+def restore(data: bytes) -> dict[str, Any]:
+    return torch.load(io.BytesIO(data), weights_only=True)
+
+
+def test_compiled_learner_checkpoints_and_resumes_exactly() -> None:
+    a = make("ddpg", True)
+    run(a, [100] * 3)
+    saved = snapshot(a)
+    assert restore(saved)["actor_opt"]["state"][0]["step"].item() == 3  # Adam's own format
+    cont = [a.update(batch(10 + i), 100) for i in range(2)]
+
+    b = make("ddpg", True)
+    b.load_state_dict(restore(saved))
+    again = [b.update(batch(10 + i), 100) for i in range(2)]
+    for x, y in zip(cont, again, strict=True):
+        assert all(torch.equal(x[k], y[k]) for k in x)
+    assert all(torch.equal(v, state(b)[k]) for k, v in state(a).items())
+
+    # The eager learner reads the same checkpoint and continues from the same state.
+    c = make("ddpg", False)
+    c.load_state_dict(restore(saved))
+    eager_cont = [c.update(batch(10 + i), 100) for i in range(2)]
+    assert c.actor_opt.state_dict()["state"][0]["step"].item() == 5
+    for x, y in zip(cont, eager_cont, strict=True):
+        torch.testing.assert_close(y["critic_loss"], x["critic_loss"], rtol=1e-5, atol=1e-6)
+
+
+class Untraceable:
+    """An action transform that leaves the graph (a host round trip): fullgraph fails."""
+
+    def inputs(self, batch: Batch, global_step: int) -> tuple[Tensor]:
+        return (batch.obs[:, :ACT],)
+
+    def __call__(self, obs: Tensor, mu: Tensor, c: Tensor) -> Tensor:
+        return mu + 0.0 * torch.tensor(c.tolist())
+
+
+def test_a_failed_compile_falls_back_to_eager_with_a_warning(
+        caplog: pytest.LogCaptureFixture) -> None:
+    cfg = DDPGConfig(**NETS)
+    compiled = DDPG(OBS, ACT, BOUND, cfg, seed=5, action_transform=Untraceable())
+    eager = DDPG(OBS, ACT, BOUND, DDPGConfig(**NETS, compile=False), seed=5,
+                 action_transform=Untraceable())
+    with caplog.at_level(logging.WARNING, logger="egac.algos.fast"):
+        m_c = run(compiled, [100, 100])
+    assert "DDPG update: torch.compile failed" in caplog.text
+    assert "algo.compile=false" in caplog.text
+    assert compiled.compile_seconds is None
+    m_e = run(eager, [100, 100])
+    # Nothing ran half-way before the failure: the fallback's results are eager's, exactly.
+    for a, b in zip(m_e, m_c, strict=True):
+        assert all(torch.equal(a[k], b[k]) for k in a)
+    assert all(torch.equal(v, state(compiled)[k]) for k, v in state(eager).items())
+
+
+def test_learners_share_the_compiled_graph_and_keep_their_own_state() -> None:
+    # Parameters and optimiser state are graph inputs, not constants: a second learner
+    # reuses the first one's compiled code and updates only its own tensors.
+    a, b, eager = make("ddpg", True), make("ddpg", True), make("ddpg", False)
+    a.update(batch(0), 100)
+    a_before = state(a)
+    b.update(batch(1), 100)
+    eager.update(batch(1), 100)
+    assert all(torch.equal(v, state(a)[k]) for k, v in a_before.items())
+    for k, v in state(eager).items():
+        torch.testing.assert_close(state(b)[k], v, rtol=1e-5, atol=1e-6, msg=k)
