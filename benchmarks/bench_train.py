@@ -68,7 +68,11 @@ How it measures:
   of the last ``train.stats_window`` training episodes, read at each log interval, reaches
   ``--success-rate`` (with at least ``--min-episodes`` episodes), or ``--max-steps``; the
   record holds the wall time from the start of training (compiles included) and the env
-  steps it took.
+  steps it took. These runs use ``--threshold-variant`` (default ``nodrop``, egac's
+  defaults) and the compiled update.
+- ``--updates compiled,eager`` (default both): egac rows with the compiled update
+  (``algo.compile=true``, the library default, egac/algos/fast.py) and the eager one, side
+  by side; ``update_compile_s`` is the first compiled update's wall time.
 
 Timings on a shared machine are noisy: compare records of one run, read ``loadavg`` and
 ``gemm_gflops`` (which falls when other processes share the core) before comparing runs,
@@ -150,6 +154,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--variants", type=_names, default=["paper", "nodrop", "sb3net"],
                    help=f"egac network variants: {', '.join(VARIANTS)} (default: all; "
                         "nodrop is skipped for SAC, whose dropout is already 0)")
+    p.add_argument("--updates", type=_names, default=["compiled", "eager"],
+                   help="egac update paths: compiled (algo.compile=true, the default) and/or "
+                        "eager (algo.compile=false)")
     p.add_argument("--num-envs", type=_ints, default=[1], help="egac: envs per learner")
     p.add_argument("--utd", type=_floats, default=[1.0],
                    help="egac: updates per env step (train.updates_per_step)")
@@ -173,7 +180,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--threshold-pairs", type=_pairs, default=[],
                    help="num_envs:utd pairs for the time-to-threshold runs (default: none)")
     p.add_argument("--threshold-algos", type=_names, default=["ddpg"],
-                   help="algos of the time-to-threshold runs (variant paper)")
+                   help="algos of the time-to-threshold runs")
+    p.add_argument("--threshold-variant", default="nodrop",
+                   help="network variant of the time-to-threshold runs (default nodrop: "
+                        "egac's defaults)")
     p.add_argument("--success-rate", type=float, default=0.9,
                    help="time to threshold: training success rate to reach")
     p.add_argument("--min-episodes", type=int, default=20,
@@ -194,7 +204,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     for name, given, allowed in (("--libraries", args.libraries, LIBRARIES),
                                  ("--algos", args.algos, ALGOS),
                                  ("--threshold-algos", args.threshold_algos, ALGOS),
-                                 ("--variants", args.variants, tuple(VARIANTS))):
+                                 ("--variants", args.variants, tuple(VARIANTS)),
+                                 ("--threshold-variant", [args.threshold_variant],
+                                  tuple(VARIANTS))):
         bad = [x for x in given if x not in allowed]
         if bad:
             p.error(f"{name}: unknown {bad[0]!r}; choose from {', '.join(allowed)}")
@@ -451,6 +463,7 @@ def compose_config(spec: dict[str, Any], total_steps: int) -> Any:
         "train.progress_bar=false", "train.checkpoint_interval=0",
         f"env.num_envs={spec['num_envs']}", f"train.updates_per_step={spec['utd']}",
         f"env.compile={str(spec['env_compile']).lower()}",
+        f"algo.compile={str(spec.get('update', 'compiled') == 'compiled').lower()}",
         f"algo.batch_size={spec['batch_size']}", f"algo.learning_starts={spec['learning_starts']}",
         *spec.get("set", ()),
     ]
@@ -519,6 +532,8 @@ def measure_egac(spec: dict[str, Any]) -> dict[str, Any]:
     floor_ms = flops / (rate * 1e9) * 1e3
     rec.update(
         library="egac", algo=spec["algo"], variant=spec.get("variant", "paper"),
+        update=spec.get("update", "compiled"),
+        update_compile_s=getattr(learner, "compile_seconds", None),
         num_envs=n, utd=float(spec["utd"]), batch_size=cfg.algo.batch_size,
         learning_starts=cfg.algo.learning_starts, env_compile=bool(spec["env_compile"]),
         actor=actor_s, critic=critic_s, dropout=float(cfg.algo.dropout),
@@ -683,7 +698,7 @@ def _git_state() -> str | None:
 
 def _base(spec: dict[str, Any]) -> dict[str, Any]:
     """The identifying fields of a spec, for records that carry no measurement."""
-    keys = ("library", "algo", "variant", "num_envs", "utd", "kind")
+    keys = ("library", "algo", "variant", "update", "num_envs", "utd", "kind")
     return {k: spec.get(k) for k in keys}
 
 
@@ -720,18 +735,20 @@ def make_specs(args: argparse.Namespace) -> list[dict[str, Any]]:
             for variant in args.variants:
                 if algo == "sac" and variant == "nodrop":
                     continue  # SAC's dropout is 0 already: the same run as "paper"
-                for n in args.num_envs:
-                    for utd in args.utd:
-                        specs.append({**common, "library": "egac", "algo": algo,
-                                      "variant": variant, "num_envs": n, "utd": utd})
+                for update, n, utd in itertools.product(args.updates, args.num_envs, args.utd):
+                    specs.append({**common, "library": "egac", "algo": algo,
+                                  "variant": variant, "update": update, "num_envs": n,
+                                  "utd": utd})
     if "sb3" in args.libraries:
         for algo in (a for a in args.algos if a in SB3_ALGOS):
             specs.append({**common, "library": "sb3", "algo": algo, "variant": "sb3",
+                          "update": "-",
                           "num_envs": 1, "utd": 1.0, "sb3_net_arch": args.sb3_net_arch})
     for algo in args.threshold_algos if args.threshold_pairs else ():
         for n, utd in args.threshold_pairs:
             specs.append({**common, "kind": "threshold", "library": "egac", "algo": algo,
-                          "variant": "paper", "num_envs": n, "utd": utd,
+                          "variant": args.threshold_variant, "update": "compiled",
+                          "num_envs": n, "utd": utd,
                           "success_rate": args.success_rate, "min_episodes": args.min_episodes,
                           "max_steps": args.max_steps})
     return specs
@@ -743,15 +760,16 @@ def _fmt(x: Any, spec: str, width: int) -> str:
 
 
 def format_table(records: list[dict[str, Any]]) -> str:
-    head = (f"{'library':<7} {'algo':<5} {'variant':<7} {'n':>3} {'utd':>5} {'steps/s':>8} "
+    head = (f"{'library':<7} {'algo':<5} {'variant':<7} {'update':<8} {'n':>3} {'utd':>5} "
+            f"{'steps/s':>8} "
             f"{'(worst-best)':>13} {'env':>6} {'act':>6} {'buf':>6} {'update':>7} "
             f"{'other':>6} {'upd/call':>8} {'floor':>6} {'x_floor':>7} {'gemm':>6} "
             f"{'act1_us':>7} {'compile':>7} {'drop':>4}  actor / critic")
     lines = [head, "-" * len(head)]
     tput = [r for r in records if r.get("kind", "throughput") == "throughput"]
     for r in tput:
-        ident = (f"{r['library']:<7} {r['algo']:<5} {r['variant']:<7} {r['num_envs']:>3} "
-                 f"{r['utd']:>5.2g}")
+        ident = (f"{r['library']:<7} {r['algo']:<5} {r['variant']:<7} "
+                 f"{r.get('update', '-'):<8} {r['num_envs']:>3} {r['utd']:>5.2g}")
         if r.get("absent"):
             lines.append(f"{ident}  absent: {r['absent']}")
             continue
@@ -772,7 +790,8 @@ def format_table(records: list[dict[str, Any]]) -> str:
               and r["utd"] == 1.0]
     if ratios:
         lines += ["", "egac / SB3 steps per second (same algo, one env, UTD 1, same run):"]
-        lines += [f"  {r['algo']:<5} {r['variant']:<7} {x:6.2f}x" for r, x in ratios]
+        lines += [f"  {r['algo']:<5} {r['variant']:<7} {r.get('update', '-'):<8} {x:6.2f}x"
+                  for r, x in ratios]
     thr = [r for r in records if r.get("kind") == "threshold"]
     if thr:
         lines += ["", "time to a training success rate of "

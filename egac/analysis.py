@@ -169,8 +169,15 @@ def read_scalars(run_dir: str | Path, tags: Iterable[str] | None = None) -> pd.D
 
 
 def read_episodes(run_dir: str | Path) -> pd.DataFrame:
-    """A run's ``episodes.csv``: step, episode, env, return, length, success, wall_time."""
-    return pd.read_csv(Path(run_dir) / "episodes.csv").astype(_EPISODE_DTYPES)
+    """A run's ``episodes.csv``: step, episode, env, return, length, success, wall_time.
+
+    An empty file (a run stopped before its first episode table was written) gives an
+    empty table with these columns, so one such run does not stop a sweep from loading.
+    """
+    path = Path(run_dir) / "episodes.csv"
+    if path.stat().st_size == 0:
+        return pd.DataFrame({k: pd.Series(dtype=t) for k, t in _EPISODE_DTYPES.items()})
+    return pd.read_csv(path).astype(_EPISODE_DTYPES)
 
 
 _EPISODE_DTYPES = {"step": "int64", "episode": "int64", "env": "int64", "return": "float64",

@@ -17,12 +17,12 @@ TINY = ["--steps", "12", "--warmup", "2", "--repeats", "2", "--batch-size", "16"
         "--set", "algo.actor_hidden=[16,16]", "--set", "algo.critic_state_hidden=[16]",
         "--set", "algo.critic_action_hidden=[16]", "--set", "algo.critic_joint_hidden=[16]",
         "--set", "algo.buffer_size=500", "--set", "env.max_episode_steps=10",
-        "--set", "env.substeps=2"]
+        "--set", "env.substeps=2", "--updates", "eager"]
 FIELDS = {"library", "algo", "variant", "num_envs", "utd", "steps_per_s", "steps_per_s_best",
           "steps_per_s_worst", "env_ms", "act_ms", "buffer_ms", "update_ms", "other_ms",
           "update_call_ms", "update_mflop", "gemm_gflops", "floor_ms", "x_floor", "gemm_ms",
           "act1_us", "compile_s", "actor", "critic", "dropout", "batch_size", "env_compile",
-          "cpu_model", "cores", "threads", "loadavg", "torch", "date", "git", "kind"}
+          "cpu_model", "cores", "threads", "loadavg", "torch", "date", "git", "kind", "update"}
 
 
 @pytest.fixture(scope="module")
@@ -63,6 +63,17 @@ def test_egac_run_writes_json_and_csv_records_with_every_field(bench, tmp_path, 
     assert [(row["algo"], int(row["num_envs"])) for row in rows] == [
         (r["algo"], r["num_envs"]) for r in records]
     assert "steps/s" in capsys.readouterr().out
+
+
+def test_compiled_and_eager_updates_are_measured_side_by_side(bench, tmp_path):
+    records = bench.main(["--libraries", "egac", "--algos", "ddpg", "--variants", "sb3net",
+                          "--no-isolate", *TINY, "--updates", "compiled,eager",
+                          "--json", str(tmp_path / "u.json")])
+    by = {r["update"]: r for r in records}
+    assert set(by) == {"compiled", "eager"} and all("error" not in r for r in records)
+    assert by["compiled"]["update_compile_s"] > 0  # the compiled graph ran, no fallback
+    assert by["eager"]["update_compile_s"] is None
+    assert "compiled" in bench.format_table(records)
 
 
 def test_without_stable_baselines3_sb3_rows_are_absent_and_egac_still_runs(
