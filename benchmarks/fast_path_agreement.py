@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -32,8 +31,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from egac import analysis  # noqa: E402
+from egac import analysis
 
 
 def load_path(root: Path, algo: str, label: str) -> analysis.SweepData:
@@ -94,7 +92,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
     parts = [load_path(args.eager, args.algo, "eager"),
              load_path(args.compiled, args.algo, "compiled")]
-    data = analysis.SweepData(root=args.compiled, runs=pd.concat([d.runs for d in parts], ignore_index=True),
+    data = analysis.SweepData(root=args.compiled,
+                              runs=pd.concat([d.runs for d in parts], ignore_index=True),
                               scalars=parts[0].scalars,
                               episodes=pd.concat([d.episodes for d in parts], ignore_index=True))
     per_run = analysis.steps_to_threshold(data, args.threshold)
