@@ -49,8 +49,11 @@ How it measures:
   ``update_mflop`` / ``gemm_gflops`` and ``x_floor`` = ``update_call_ms`` / ``floor_ms``.
   ``gemm_ms`` times the update's own list of products (its shapes, one after the other):
   the floor that small, skinny products actually reach.
-- ``act1_us``: one acting step for one env after the run (``learner.act`` on a (1, 9)
-  tensor for egac, ``model.predict`` for SB3, numpy in and out), median of chunks.
+- ``act1_us``: one acting step of the trained policy for one env after the run
+  (``learner.act(obs, step, explore=False)`` on a (1, 9) tensor for egac — what a
+  deployed controller runs, Fig. 20 —, ``model.predict`` for SB3, numpy in and out),
+  median of chunks. ``act1_explore_us`` (egac): the training-time acting step with
+  exploration noise (for Eg-ac before the cutoff: the ARC blend through IK and FK).
 - ``compile_s``: one-off time before the steady state, summed over the components: each
   call before the timed window, less the component's median call in the window (a
   ``torch.compile``, a recompile, lazy initialisation). ``first_update_s`` and
@@ -520,7 +523,8 @@ def measure_egac(spec: dict[str, Any]) -> dict[str, Any]:
         updates = timers["update"].within(t0, math.inf)
         obs1 = tr.obs[:1].clone()
         step = tr.global_step
-        act1_s = _median_chunks(lambda: learner.act(obs1, step), 200, repeats)
+        act1_s = _median_chunks(lambda: learner.act(obs1, step, explore=False), 200, repeats)
+        act1_explore_s = _median_chunks(lambda: learner.act(obs1, step), 200, repeats)
     rate_after = gemm_rate(cfg.algo.batch_size)
     rate = statistics.median([rate_before, rate_after])
     critic, actor_hidden, actor_s, critic_s = _egac_shapes(cfg, env.obs_dim, env.act_dim)
@@ -541,6 +545,7 @@ def measure_egac(spec: dict[str, Any]) -> dict[str, Any]:
         update_mflop=flops / 1e6, gemm_gflops=rate, gemm_gflops_before=rate_before,
         gemm_gflops_after=rate_after, floor_ms=floor_ms, x_floor=update_call_ms / floor_ms,
         gemm_ms=gemm_list_ms(gemms), act1_us=1e6 * act1_s,
+        act1_explore_us=1e6 * act1_explore_s,
         first_update_s=timers["update"].calls[0][1],
         first_env_step_s=timers["env"].calls[0][1],
         overrides=[*spec.get("set", ()),
@@ -644,7 +649,7 @@ def measure_sb3(spec: dict[str, Any]) -> dict[str, Any]:
     t0 = timers["env"].calls[first_timed][0]
     updates = timers["update"].within(t0, math.inf)
     obs1 = env.observation_space.sample()
-    act1_s = _median_chunks(lambda: model.predict(obs1, deterministic=False), 200, repeats)
+    act1_s = _median_chunks(lambda: model.predict(obs1, deterministic=True), 200, repeats)
     rate_after = gemm_rate(a.batch_size)
     rate = statistics.median([rate_before, rate_after])
     obs_dim = env.observation_space.shape[0]

@@ -22,7 +22,8 @@ FIELDS = {"library", "algo", "variant", "num_envs", "utd", "steps_per_s", "steps
           "steps_per_s_worst", "env_ms", "act_ms", "buffer_ms", "update_ms", "other_ms",
           "update_call_ms", "update_mflop", "gemm_gflops", "floor_ms", "x_floor", "gemm_ms",
           "act1_us", "compile_s", "actor", "critic", "dropout", "batch_size", "env_compile",
-          "cpu_model", "cores", "threads", "loadavg", "torch", "date", "git", "kind", "update"}
+          "cpu_model", "cores", "threads", "loadavg", "torch", "date", "git", "kind", "update",
+          "act1_explore_us"}
 
 
 @pytest.fixture(scope="module")
