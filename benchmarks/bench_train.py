@@ -72,7 +72,8 @@ How it measures:
   ``--success-rate`` (with at least ``--min-episodes`` episodes), or ``--max-steps``; the
   record holds the wall time from the start of training (compiles included) and the env
   steps it took. These runs use ``--threshold-variant`` (default ``nodrop``, egac's
-  defaults) and the compiled update.
+  defaults), egac's own warm-up (``algo.learning_starts``, or
+  ``--threshold-learning-starts``) and the compiled update.
 - ``--updates compiled,eager`` (default both): egac rows with the compiled update
   (``algo.compile=true``, the library default, egac/algos/fast.py) and the eager one, side
   by side; ``update_compile_s`` is the first compiled update's wall time.
@@ -184,6 +185,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help="num_envs:utd pairs for the time-to-threshold runs (default: none)")
     p.add_argument("--threshold-algos", type=_names, default=["ddpg"],
                    help="algos of the time-to-threshold runs")
+    p.add_argument("--threshold-learning-starts", type=int, default=None,
+                   help="warm-up of the time-to-threshold runs (default: egac's "
+                        "algo.learning_starts)")
     p.add_argument("--threshold-variant", default="nodrop",
                    help="network variant of the time-to-threshold runs (default nodrop: "
                         "egac's defaults)")
@@ -467,7 +471,9 @@ def compose_config(spec: dict[str, Any], total_steps: int) -> Any:
         f"env.num_envs={spec['num_envs']}", f"train.updates_per_step={spec['utd']}",
         f"env.compile={str(spec['env_compile']).lower()}",
         f"algo.compile={str(spec.get('update', 'compiled') == 'compiled').lower()}",
-        f"algo.batch_size={spec['batch_size']}", f"algo.learning_starts={spec['learning_starts']}",
+        f"algo.batch_size={spec['batch_size']}",
+        *([f"algo.learning_starts={spec['learning_starts']}"]
+          if spec.get("learning_starts") is not None else []),
         *spec.get("set", ()),
     ]
     with initialize_config_module("egac.conf", version_base="1.3"):
@@ -751,7 +757,11 @@ def make_specs(args: argparse.Namespace) -> list[dict[str, Any]]:
                           "num_envs": 1, "utd": 1.0, "sb3_net_arch": args.sb3_net_arch})
     for algo in args.threshold_algos if args.threshold_pairs else ():
         for n, utd in args.threshold_pairs:
+            # egac's own warm-up (algo.learning_starts, 1000), not the throughput rows'
+            # --learning-starts: with the paper's 100 DDPG heads away from the target
+            # (README "Learning on the ARA task") and the table would time a failure.
             specs.append({**common, "kind": "threshold", "library": "egac", "algo": algo,
+                          "learning_starts": args.threshold_learning_starts,
                           "variant": args.threshold_variant, "update": "compiled",
                           "num_envs": n, "utd": utd,
                           "success_rate": args.success_rate, "min_episodes": args.min_episodes,

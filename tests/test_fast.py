@@ -173,3 +173,15 @@ def test_learners_share_the_compiled_graph_and_keep_their_own_state() -> None:
     assert all(torch.equal(v, state(a)[k]) for k, v in a_before.items())
     for k, v in state(eager).items():
         torch.testing.assert_close(state(b)[k], v, rtol=1e-5, atol=1e-6, msg=k)
+
+
+def test_more_graphs_than_dynamos_default_limit_still_compile() -> None:
+    # Each batch shape is a graph of its own, shared by all DDPG learners of the process;
+    # dynamo's default limit of 8 per code object would fail the ninth (fullgraph) and
+    # silently leave a notebook or test session on the eager update.
+    tiny = {**NETS, "actor_hidden": [8], "critic_state_hidden": [], "critic_action_hidden": [],
+            "critic_joint_hidden": [8], "batch_size": 8, "learning_starts": 8}
+    for n in range(9, 19):
+        agent = DDPG(OBS, ACT, BOUND, DDPGConfig(**tiny), seed=n)
+        agent.update(batch(n, n=n), 100)
+        assert agent.compile_seconds is not None, f"batch of {n}: fell back to eager"

@@ -113,7 +113,15 @@ class CompiledStep:
     step); ``compiled`` says whether the compiled graph is in use.
     """
 
+    RECOMPILE_LIMIT = 64
+    """Graphs per code object before dynamo gives up (its default is 8). All learners of a
+    class share one code object and each batch shape, network shape and Eg-ac phase is a
+    graph of its own, so a notebook or test session comparing configurations needs more;
+    with ``fullgraph=True`` the limit would otherwise fail the compile (and fall back)."""
+
     def __init__(self, fn: Callable[..., Any], fallback: Callable[..., Any], name: str):
+        dynamo = torch._dynamo.config
+        dynamo.recompile_limit = max(dynamo.recompile_limit, self.RECOMPILE_LIMIT)
         # dynamic=False: one graph per batch shape. The code object is shared by every
         # learner of a class, and a second batch size would otherwise turn on dynamic
         # shapes, which dropout does not support (torch 2.13).
