@@ -98,11 +98,21 @@ def test_time_to_threshold_records_wall_time_and_steps(bench, tmp_path):
     records = bench.main(["--libraries", "egac", "--algos", "ddpg", "--variants", "paper",
                           "--threshold-pairs", "2:0.5", "--success-rate", "0",
                           "--min-episodes", "1", "--max-steps", "200", "--no-isolate", *TINY,
-                          "--set", "train.log_interval=20", "--json", str(tmp_path / "t.json")])
+                          "--threshold-learning-starts", "16", "--set", "train.log_interval=20",
+                          "--json", str(tmp_path / "t.json")])
     (thr,) = [r for r in records if r["kind"] == "threshold"]
     assert (thr["num_envs"], thr["utd"], thr["reached"]) == (2, 0.5, True)
     assert 0 < thr["threshold_steps"] <= 200 and thr["threshold_wall_s"] > 0
     assert thr["steps_per_s"] > 0 and thr["episodes"] >= 1
+    assert thr["learning_starts"] == 16  # its own warm-up, not the throughput rows'
+
+
+def test_threshold_runs_default_to_egacs_own_warm_up(bench):
+    args = bench.parse_args(["--threshold-pairs", "1:1", "--threshold-algos", "egac"])
+    (spec,) = [s for s in bench.make_specs(args) if s["kind"] == "threshold"]
+    assert spec["learning_starts"] is None and spec["variant"] == "nodrop"
+    cfg = bench.compose_config(spec, 5000)
+    assert cfg.algo.learning_starts == 1000 and cfg.algo.dropout == 0 and cfg.algo.compile
 
 
 def test_update_gemms_count_the_ddpg_update_of_sb3_shapes(bench):
