@@ -185,3 +185,28 @@ def test_more_graphs_than_dynamos_default_limit_still_compile() -> None:
         agent = DDPG(OBS, ACT, BOUND, DDPGConfig(**tiny), seed=n)
         agent.update(batch(n, n=n), 100)
         assert agent.compile_seconds is not None, f"batch of {n}: fell back to eager"
+
+
+class UntraceableLater(Untraceable):
+    """The identity until step 200, then the untraceable blend: a second graph fails."""
+
+    def inputs(self, batch: Batch, global_step: int) -> tuple[Tensor] | None:
+        return None if global_step < 200 else super().inputs(batch, global_step)
+
+
+def test_a_later_graph_that_fails_to_compile_falls_back_too(
+        caplog: pytest.LogCaptureFixture) -> None:
+    # E.g. Eg-ac's second graph at its cutoff: the run must go on, eagerly.
+    compiled = DDPG(OBS, ACT, BOUND, DDPGConfig(**NETS), seed=5,
+                    action_transform=UntraceableLater())
+    eager = DDPG(OBS, ACT, BOUND, DDPGConfig(**NETS, compile=False), seed=5,
+                 action_transform=UntraceableLater())
+    steps = [100, 100, 200, 200]
+    with caplog.at_level(logging.WARNING, logger="egac.algos.fast"):
+        m_c = run(compiled, steps)
+    assert compiled.compile_seconds is not None  # the first graph compiled and ran
+    assert "torch.compile failed" in caplog.text and not compiled._step.compiled
+    m_e = run(eager, steps)
+    for a, b in zip(m_e, m_c, strict=True):
+        for k in a:
+            torch.testing.assert_close(b[k], a[k], rtol=1e-5, atol=1e-6, msg=k)

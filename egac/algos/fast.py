@@ -135,10 +135,11 @@ class CompiledStep:
     def __call__(self, *args: Any) -> Any:
         if not self.compiled:
             return self._fallback(*args)
-        if self.compile_seconds is not None:
-            return self._compiled(*args)
+        first = self.compile_seconds is None
         t0 = time.perf_counter()
         try:
+            # Every call is guarded, not only the first: a later call may compile a new
+            # graph (Eg-ac past its cutoff, another batch shape) and fail there.
             out = self._compiled(*args)
         except Exception as err:  # any compiler failure falls back to eager
             self.compiled = False
@@ -147,7 +148,8 @@ class CompiledStep:
                         self.name, type(err).__name__, str(err).splitlines()[0][:300])
             log.debug("%s: the compile error", self.name, exc_info=True)
             return self._fallback(*args)
-        self.compile_seconds = time.perf_counter() - t0
+        if first:
+            self.compile_seconds = time.perf_counter() - t0
         return out
 
 
