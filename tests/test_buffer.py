@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import io
-from collections.abc import Iterator
 from dataclasses import fields
 
 import pytest
@@ -14,14 +13,7 @@ from egac.buffer import Batch, ReplayBuffer
 OBS, ACT = 4, 3
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread() -> Iterator[None]:
-    # Tiny networks: on a shared 2-core machine, intra-op threads only spin against each
-    # other (measured 8 ms vs 230 ms per update under load).
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def step(ids: list[int] | torch.Tensor) -> tuple[torch.Tensor, ...]:
