@@ -324,7 +324,7 @@ class DDPG(Learner):
             return compute_loss_q(lambda o, a: functional_call(self.critic, cparams, (o, a)),
                                   batch, q_target)
 
-        cparams = {n: critic_state[0][i].detach() for i, n in enumerate(c_names)}
+        cparams = fast.detached(c_names, critic_state[0])
         grads_q, value_q = grad_and_value(loss_q)(cparams)
         fast.adam_step(critic_adam, critic_state, [grads_q[n] for n in c_names])
 
@@ -334,8 +334,8 @@ class DDPG(Learner):
                 lambda o, a: functional_call(self.critic, cparams, (o, a)),
                 obs, self.action_transform, tin or None)
 
-        aparams = {n: actor_state[0][i].detach() for i, n in enumerate(a_names)}
-        cparams = {n: critic_state[0][i].detach() for i, n in enumerate(c_names)}
+        aparams = fast.detached(a_names, actor_state[0])
+        cparams = fast.detached(c_names, critic_state[0])
         grads_pi, value_pi = grad_and_value(loss_pi)(aparams, cparams)
         fast.adam_step(actor_adam, actor_state, [grads_pi[n] for n in a_names])
         soft_update(self._target_params, self._online_params, self._tau)

@@ -101,6 +101,12 @@ def adam_step(view: AdamView, state: tuple[list[Tensor], ...], grads: list[Tenso
         p.sub_(step_size * (m / (v.sqrt() / bc2_sqrt).add_(view.eps)))
 
 
+def detached(names: list[str], params: list[Tensor]) -> dict[str, Tensor]:
+    """``{name: parameter.detach()}``, the parameters :func:`torch.func.functional_call`
+    differentiates with respect to (``names`` from ``named_parameters()``, same order)."""
+    return {n: params[i].detach() for i, n in enumerate(names)}
+
+
 class CompiledStep:
     """``fn`` compiled whole, with the eager ``fallback`` if compiling fails.
 

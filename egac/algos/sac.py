@@ -301,7 +301,7 @@ class SAC(Learner):
         states = [v.tensors() for v in views]
         batch = Batch(obs, action, reward, next_obs, terminated)
         a_names, c_names = self._param_names
-        aparams = {n: states[0][0][i].detach() for i, n in enumerate(a_names)}
+        aparams = fast.detached(a_names, states[0][0])
 
         def policy(ap: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
             return functional_call(self.actor, ap, (obs,), {"eps": eps_pi})
@@ -329,11 +329,11 @@ class SAC(Learner):
             return compute_loss_q(lambda o, a: functional_call(self.critic, cp, (o, a)),
                                   batch, q_target)
 
-        cparams = {n: states[1][0][i].detach() for i, n in enumerate(c_names)}
+        cparams = fast.detached(c_names, states[1][0])
         grads_q, value_q = grad_and_value(loss_q)(cparams)
         fast.adam_step(views[1], states[1], [grads_q[n] for n in c_names])
 
-        cparams = {n: states[1][0][i].detach() for i, n in enumerate(c_names)}
+        cparams = fast.detached(c_names, states[1][0])
 
         def loss_pi(a: Tensor, lp: Tensor) -> Tensor:
             return compute_loss_pi(lambda o, x: functional_call(self.critic, cparams, (o, x)),
