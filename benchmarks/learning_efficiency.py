@@ -6,10 +6,16 @@ over ``--ablation-seeds`` seeds, all as real Hydra multiruns through the joblib 
 (``python -m egac.train -m ... hydra/launcher=local``), evaluates every final checkpoint on
 Exp. 1 and Exp. 2 (``python -m egac.evaluate``), and writes the comparison with the paper
 (DESIGN.md §6) into a section of ``--results`` (default ``benchmarks/RESULTS.md``) between
-``<!-- learning-efficiency:begin -->`` and ``<!-- learning-efficiency:end -->``, with every
-number also in a JSON file beside it (``--json``)::
+``<!-- learning-efficiency:begin -->`` and ``<!-- learning-efficiency:end -->``, and the
+ablations into their own section (``<!-- learning-efficiency-ablations:begin -->`` ...
+``:end -->``), with every number also in a JSON file beside it (``--json``,
+``--ablations-json``). A section is written only by an invocation that makes it: the
+comparison when ``--algos`` names two or more algorithms, the ablations unless
+``--ablations none``; so the ablations can be run (``--algos egac``) without touching a
+comparison written earlier::
 
     python benchmarks/learning_efficiency.py                      # the full study (hours)
+    python benchmarks/learning_efficiency.py --algos egac --seeds 3 --ablation-seeds 3
     python benchmarks/learning_efficiency.py --ablations none --seeds 3 --steps 5000
     python benchmarks/learning_efficiency.py --dry-run            # print the plan only
 
@@ -94,6 +100,8 @@ from egac import analysis
 
 BEGIN = "<!-- learning-efficiency:begin -->"
 END = "<!-- learning-efficiency:end -->"
+ABL_BEGIN = "<!-- learning-efficiency-ablations:begin -->"
+ABL_END = "<!-- learning-efficiency-ablations:end -->"
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_RESULTS = ROOT / "benchmarks" / "RESULTS.md"
 DEFAULT_OUT = ROOT / "runs" / "learning_efficiency"
@@ -807,22 +815,16 @@ def _table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
     return lines
 
 
-def render(report: Mapping[str, Any]) -> str:
-    meta, thr = report["meta"], report["threshold"]
-    algos = report["algos"]
-    L = [BEGIN, "## Learning efficiency and tracking: Eg-ac vs DDPG vs SAC", "",
-         "Written by `benchmarks/learning_efficiency.py` from the runs themselves; rerun it "
-         "rather than edit this section (it is replaced between its markers). All numbers, "
-         f"with every run's, are in `{meta['json']}`.", ""]
+def _header(meta: Mapping[str, Any], thr: Mapping[str, Any], budget: str) -> list[str]:
+    """The table every section opens with: how its runs were made and what "learned" is."""
+    L: list[str] = []
     L += _table(["", ""], [
         ["command", f"`{meta['command']}`"],
         ["machine", meta["machine"]],
         ["code", f"egac {meta['code']}"],
         ["date", meta["date"]],
-        ["budget", f"N = {meta['steps']:,} steps per run; {_seeds(meta['seeds'])} per "
-                   "algorithm" + (f", {_seeds(meta['ablation_seeds'])} per ablation value"
-                                  if meta["ablations"] else "")
-                   + f"; {meta['n_jobs']} jobs at a time (Hydra joblib launcher)"],
+        ["budget", f"N = {meta['steps']:,} steps per run; {budget}; {meta['n_jobs']} jobs "
+                   "at a time (Hydra joblib launcher)"],
         ["overrides", "`" + " ".join(meta["extra_overrides"]) + "`"
          if meta["extra_overrides"] else "none (the paper's settings)"],
         ["evaluation", "`python -m egac.evaluate` on every final checkpoint, Exp. 1 and "
@@ -843,12 +845,27 @@ def render(report: Mapping[str, Any]) -> str:
                        "threshold are censored at the budget (\"≥\": the IQM is then a lower "
                        "bound)"],
     ])
-    if report["missing"]:
-        L += ["", f"**Missing: {len(report['missing'])} planned runs or evaluations did not "
-                  "finish** (rerun the command to continue): "
-              + ", ".join(f"`{m}`" for m in report["missing"][:20])
-              + (" ..." if len(report["missing"]) > 20 else "")]
+    return L
 
+
+def _missing(missing: Sequence[str]) -> list[str]:
+    if not missing:
+        return []
+    return ["", f"**Missing: {len(missing)} planned runs or evaluations did not finish** "
+                "(rerun the command to continue): " + ", ".join(f"`{m}`" for m in missing[:20])
+            + (" ..." if len(missing) > 20 else "")]
+
+
+def render(report: Mapping[str, Any]) -> str:
+    """The comparison section (between :data:`BEGIN` and :data:`END`)."""
+    meta, thr = report["meta"], report["threshold"]
+    algos = report["algos"]
+    L = [BEGIN, "## Learning efficiency and tracking: Eg-ac vs DDPG vs SAC", "",
+         "Written by `benchmarks/learning_efficiency.py` from the runs themselves; rerun it "
+         "rather than edit this section (it is replaced between its markers). All numbers, "
+         f"with every run's, are in `{meta['json']}`.", ""]
+    L += _header(meta, thr, f"{_seeds(meta['seeds'])} per algorithm")
+    L += _missing(report["missing"])
     L += ["", "### The paper's claims", ""]
     L += _table(["claim", "paper", "egac", "reproduces?"],
                 [[c["claim"], c["paper"], c["egac"], c["reproduces"]]
@@ -887,6 +904,23 @@ def render(report: Mapping[str, Any]) -> str:
                      for m in RATIO_METRICS])
         L += [""]
 
+    L += [END]
+    return "\n".join(L) + "\n"
+
+
+def render_ablations(report: Mapping[str, Any]) -> str:
+    """The ablation section (between :data:`ABL_BEGIN` and :data:`ABL_END`)."""
+    meta, thr = report["meta"], report["threshold"]
+    L = [ABL_BEGIN, "## Eg-ac ablations: encourager gains, adoption-rate cap, cutoff", "",
+         "Written by `benchmarks/learning_efficiency.py` from the runs themselves; rerun it "
+         "rather than edit this section (it is replaced between its markers). All numbers, "
+         f"with every run's, are in `{meta['json']}`. Each value is Eg-ac at the paper's "
+         "settings with that one change; the paper-setting row is Eg-ac unchanged (the "
+         "comparison's Eg-ac runs where it has the seed). \"steps vs paper setting\" is "
+         "IQM(value) / IQM(paper setting) of the steps to the threshold.", ""]
+    L += _header(meta, thr, f"{_seeds(meta['ablation_seeds'])} per ablation value")
+    L += _missing(report["missing"])
+    L += [""]
     for ab in report["ablations"]:
         L += [f"### Ablation: {ab['title']}", ""]
         cols = ["steps", "episodes", "critic_loss", "exp1_steady_state_error",
@@ -904,7 +938,7 @@ def render(report: Mapping[str, Any]) -> str:
         L += _table([ab["key"], "runs", *(METRICS[c][0] for c in cols),
                      "steps vs paper setting"], rows)
         L += [""]
-    L += [END]
+    L += [ABL_END]
     return "\n".join(L) + "\n"
 
 
@@ -917,12 +951,14 @@ def _ratio_row(ratios: Sequence[dict], metric: str, den: str) -> dict | None:
     return None if r is None else {**r, "iqm": r["ratio"]}
 
 
-def write_section(path: Path, section: str) -> None:
-    """Replace the marked section of ``path`` (append it when absent; create the file)."""
+def write_section(path: Path, section: str, begin: str = BEGIN, end_marker: str = END
+                  ) -> None:
+    """Replace the section of ``path`` between ``begin`` and ``end_marker`` (append it when
+    absent; create the file)."""
     text = path.read_text() if path.exists() else "# Benchmark results\n"
-    start, end = text.find(BEGIN), text.find(END)
+    start, end = text.find(begin), text.find(end_marker)
     if start >= 0 and end > start:
-        new = text[:start] + section.rstrip("\n") + text[end + len(END):]
+        new = text[:start] + section.rstrip("\n") + text[end + len(end_marker):]
     else:
         new = text.rstrip("\n") + "\n\n" + section
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -1008,7 +1044,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--results", type=Path, default=DEFAULT_RESULTS,
                    help="the Markdown file whose section is written (default: %(default)s)")
     p.add_argument("--json", type=Path, default=None,
-                   help="all the numbers (default: learning_efficiency.json beside --results)")
+                   help="the comparison's numbers (default: learning_efficiency.json beside "
+                        "--results)")
+    p.add_argument("--ablations-json", type=Path, default=None,
+                   help="the ablations' numbers (default: learning_efficiency_ablations.json "
+                        "beside --results)")
     p.add_argument("--extra-overrides", type=shlex.split, default=[],
                    help="Hydra overrides for every training job, e.g. 'env.compile=true'")
     p.add_argument("--eval-overrides", type=shlex.split, default=[],
@@ -1045,6 +1085,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     args.out = args.out.resolve()
     args.results = args.results.resolve()
     args.json = (args.json or args.results.parent / "learning_efficiency.json").resolve()
+    args.ablations_json = (args.ablations_json or args.results.parent
+                           / "learning_efficiency_ablations.json").resolve()
     return args
 
 
@@ -1053,8 +1095,9 @@ def _ablation_keys(names: Sequence[str]) -> list[str]:
 
 
 def analyse(sweeps: list[Sweep], args: argparse.Namespace, thr: Mapping[str, Any],
-            argv: Sequence[str]) -> dict[str, Any]:
-    """Every number of the report (see :func:`render` for how it is shown)."""
+            argv: Sequence[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Every number of the two reports, (comparison, ablations); :func:`render` and
+    :func:`render_ablations` show them."""
     compare = sweeps[0]
     evals = {exp: evaluated(args.out, exp, args.eval_overrides) for exp in EXPERIMENTS}
     frames: dict[str, pd.DataFrame] = {}
@@ -1082,7 +1125,8 @@ def analyse(sweeps: list[Sweep], args: argparse.Namespace, thr: Mapping[str, Any
                              cmp_runs.assign(sweep="compare")], ignore_index=True)
         per_run["variant"] = per_run["path"].map(label_of.get)
         per_run = per_run[per_run["variant"].notna()].copy()
-        all_rows.append(per_run[per_run["sweep"] == sweep.name])
+        # Its own runs and the paper-setting rows it takes from the comparison.
+        all_rows.append(per_run.assign(ablation=sweep.name))
         stats = summarize(per_run, "variant", args.bootstrap_reps) if len(per_run) else {}
         paper = next((v.label for v in sweep.variants if v.paper_setting), None)
         values = []
@@ -1095,18 +1139,19 @@ def analyse(sweeps: list[Sweep], args: argparse.Namespace, thr: Mapping[str, Any
         ablations.append({"name": sweep.name, "title": sweep.title,
                           "key": " / ".join(f"`{k}`" for k in sweep.keys), "values": values})
 
-    missing = []
-    for sweep in sweeps:
-        runs = ablation_runs(sweep, compare) if sweep is not compare else sweep.runs
-        for v in sweep.variants:
-            for s in sweep.seeds:
-                if (v, s) not in runs:
-                    missing.append(f"{sweep.name}: {v.label}, seed={s}")
-                    continue
-                ckpt = final_checkpoint(runs[(v, s)], args.steps).resolve()
-                missing += [f"{sweep.name}: {v.label}, seed={s} ({exp})"
-                            for exp in EXPERIMENTS if ckpt not in evals[exp]]
-    missing = list(dict.fromkeys(missing))
+    def missing_of(group: Sequence[Sweep]) -> list[str]:
+        missing = []
+        for sweep in group:
+            runs = ablation_runs(sweep, compare) if sweep is not compare else sweep.runs
+            for v in sweep.variants:
+                for s in sweep.seeds:
+                    if (v, s) not in runs:
+                        missing.append(f"{sweep.name}: {v.label}, seed={s}")
+                        continue
+                    ckpt = final_checkpoint(runs[(v, s)], args.steps).resolve()
+                    missing += [f"{sweep.name}: {v.label}, seed={s} ({exp})"
+                                for exp in EXPERIMENTS if ckpt not in evals[exp]]
+        return list(dict.fromkeys(missing))
 
     meta = {
         "command": shlex.join(["python", "benchmarks/learning_efficiency.py", *argv]),
@@ -1116,12 +1161,18 @@ def analyse(sweeps: list[Sweep], args: argparse.Namespace, thr: Mapping[str, Any
         "ablations": args.ablations, "ablation_seeds": args.ablation_seeds,
         "n_jobs": args.n_jobs, "extra_overrides": args.extra_overrides,
         "eval_overrides": args.eval_overrides, "bootstrap_reps": args.bootstrap_reps,
-        "out": str(args.out), "json": _display_path(args.json),
+        "out": str(args.out),
     }
-    per_run = pd.concat(all_rows, ignore_index=True)
-    return {"meta": meta, "threshold": dict(thr), "algos": algo_stats, "ratios": ratios,
-            "claims": assess(algo_stats, ratio_map), "ablations": ablations,
-            "missing": missing, "runs": per_run.to_dict("records")}
+    comparison = {"meta": {**meta, "json": _display_path(args.json)}, "threshold": dict(thr),
+                  "algos": algo_stats, "ratios": ratios,
+                  "claims": assess(algo_stats, ratio_map), "missing": missing_of(sweeps[:1]),
+                  "runs": all_rows[0].to_dict("records")}
+    ablation_rows = all_rows[1:] or [pd.DataFrame(columns=[*all_rows[0].columns, "ablation"])]
+    ablation = {"meta": {**meta, "json": _display_path(args.ablations_json)},
+                "threshold": dict(thr), "ablations": ablations,
+                "missing": missing_of(sweeps[1:]),
+                "runs": pd.concat(ablation_rows, ignore_index=True).to_dict("records")}
+    return comparison, ablation
 
 
 def _display_path(p: Path) -> str:
@@ -1152,15 +1203,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.dry_run:
         return 0
 
-    report = analyse(sweeps, args, thr, argv)
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(_plain(report), indent=1, ensure_ascii=False) + "\n")
-    section = render(report)
-    write_section(args.results, section)
-    print(section)
-    print(f"wrote {args.results} (section) and {args.json}", flush=True)
-    return 0 if trained and evaluated_ok and not report["missing"] else 1
-
+    comparison, ablation = analyse(sweeps, args, thr, argv)
+    reports = []
+    # A section is written by the invocations that produce it, so that a run of the
+    # ablations alone (--algos egac) leaves the comparison of every algorithm in place.
+    if len(args.algos) > 1:
+        reports.append((comparison, render(comparison), args.json, BEGIN, END))
+    else:
+        print(f"comparison section not written: --algos {','.join(args.algos)} compares "
+              "nothing (name two or more algorithms)", flush=True)
+    if args.ablations:
+        reports.append((ablation, render_ablations(ablation), args.ablations_json,
+                        ABL_BEGIN, ABL_END))
+    for report, section, json_path, begin, end in reports:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(_plain(report), indent=1, ensure_ascii=False) + "\n")
+        write_section(args.results, section, begin, end)
+        print(section)
+        print(f"wrote {args.results} (section {begin}) and {json_path}", flush=True)
+    return 0 if trained and evaluated_ok and not any(r["missing"] for r, *_ in reports) else 1
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -64,7 +64,14 @@ def study(tmp_path_factory: pytest.TempPathFactory) -> dict:
     second = _run(tmp)
     return {"tmp": tmp, "first": first, "second": second, "ckpts_1": ckpts,
             "ckpts_2": _checkpoints(tmp), "results": (tmp / "RESULTS.md").read_text(),
-            "json": json.loads((tmp / "learning_efficiency.json").read_text())}
+            "json": json.loads((tmp / "learning_efficiency.json").read_text()),
+            "abl_json": json.loads((tmp / "learning_efficiency_ablations.json").read_text())}
+
+
+def _section(text: str, begin: str, end: str) -> str:
+    assert text.count(begin) == 1 and text.count(end) == 1
+    assert text.index(begin) < text.index(end)
+    return text[text.index(begin):text.index(end)]
 
 
 def test_first_run_trains_through_joblib_multiruns_and_evaluates_both_experiments(study):
@@ -101,14 +108,17 @@ def test_second_invocation_skips_finished_runs_and_retrains_the_interrupted_one(
 def test_results_section_replaces_only_its_own_markers(study, le):
     text = study["results"]
     assert text.startswith("# Benchmark results\n\n" + OTHER)
-    assert text.count(le.BEGIN) == 1 and text.count(le.END) == 1
-    assert text.index(le.BEGIN) < text.index(le.END)
-    body = text[text.index(le.BEGIN):text.index(le.END)]
-    for field in ("| command | `python benchmarks/learning_efficiency.py --steps 200",
-                  "| machine |", "torch ", "| date |", "N = 200 steps per run",
-                  "2 seeds (0-1) per algorithm", "1 seed (0) per ablation value",
-                  "`+experiment=smoke env.max_episode_steps=10`", "| \"learned\" |"):
+    body = _section(text, le.BEGIN, le.END)
+    ablations = _section(text, le.ABL_BEGIN, le.ABL_END)
+    assert text.index(le.END) < text.index(le.ABL_BEGIN)
+    common = ("| command | `python benchmarks/learning_efficiency.py --steps 200",
+              "| machine |", "torch ", "| date |", "N = 200 steps per run",
+              "`+experiment=smoke env.max_episode_steps=10`", "| \"learned\" |")
+    for field in (*common, "2 seeds (0-1) per algorithm", "| claim | paper |"):
         assert field in body, field
+    for field in (*common, "1 seed (0) per ablation value", "### Ablation: adoption-rate cap"):
+        assert field in ablations, field
+    assert "### Ablation" not in body and "| claim | paper |" not in ablations
 
 
 def test_claims_table_has_a_row_per_claim_with_a_computed_verdict(study, le):
@@ -125,14 +135,12 @@ def test_claims_table_has_a_row_per_claim_with_a_computed_verdict(study, le):
                   "Episodes within N, DDPG", "Episodes within N, Eg-ac", "critic loss",
                   "Exp. 1", "Exp. 2", "Training time"):
         assert topic in texts
-    assert "### Ablation: adoption-rate cap" in study["results"]
     assert "| 0.3 (paper) | 1 |" in study["results"]
 
 
 def test_json_holds_every_number(study, le):
     d = study["json"]
-    assert set(d) == {"meta", "threshold", "algos", "ratios", "claims", "ablations",
-                      "missing", "runs"}
+    assert set(d) == {"meta", "threshold", "algos", "ratios", "claims", "missing", "runs"}
     assert d["missing"] == []
     meta = d["meta"]
     assert (meta["steps"], meta["seeds"], meta["ablation_seeds"]) == (200, 2, 1)
@@ -152,16 +160,48 @@ def test_json_holds_every_number(study, le):
         (den, m) for den in ("ddpg", "sac") for m in le.RATIO_METRICS}
     assert [c["claim"] for c in d["claims"]] == [c.text for c in le.CLAIMS]
     assert all(c["reproduces"] in VERDICTS for c in d["claims"])
-    (abl,) = d["ablations"]
+    assert {(r["algo"], r["seed"]) for r in d["runs"]} == {
+        (a, s) for a in ("ddpg", "sac", "egac") for s in (0, 1)}
+    a = study["abl_json"]
+    assert set(a) == {"meta", "threshold", "ablations", "missing", "runs"}
+    assert a["missing"] == [] and a["threshold"] == thr
+    assert a["meta"]["json"].endswith("learning_efficiency_ablations.json")
+    (abl,) = a["ablations"]
     assert [v["label"] for v in abl["values"]] == ["0.0", "0.1", "0.2", "0.3", "0.5"]
     assert [v["paper_setting"] for v in abl["values"]] == [False, False, False, True, False]
     assert all(v["stats"]["steps"]["runs"] == 1 for v in abl["values"])
     assert abl["values"][0]["ratio_to_paper"]["denominator"] == "0.3"
-    runs = {(r["sweep"], r["variant"], r["seed"]) for r in d["runs"]}
-    assert len(d["runs"]) == len(runs) == 6 + 4
-    for r in d["runs"]:
+    # The paper setting's row is the comparison's Eg-ac seed-0 run.
+    assert {(r["sweep"], r["variant"], r["seed"]) for r in a["runs"]} == {
+        *(("ablation_eta_cap", v, 0) for v in ("0.0", "0.1", "0.2", "0.5")),
+        ("compare", "0.3", 0)}
+    for r in [*d["runs"], *a["runs"]]:
         assert r["episodes"] >= 10 and r["training_time_s"] > 0
         assert r["exp1_mean_error"] is not None and r["exp2_mean_error"] is not None
+
+
+def test_ablations_alone_leave_the_comparison_section_in_place(study, le):
+    """``--algos egac`` (the ablations and their paper setting only) rewrites the ablation
+    section and its JSON and leaves the comparison of every algorithm as it was."""
+    tmp = study["tmp"]
+    results, other_json = tmp / "partial" / "RESULTS.md", tmp / "partial" / "cmp.json"
+    results.parent.mkdir()
+    results.write_text(study["results"])
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), *ARGS, "--algos", "egac", "--out", str(tmp / "out"),
+         "--results", str(results), "--json", str(other_json)],
+        cwd=tmp, env=env, capture_output=True, text=True, timeout=400)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "egac.train -m" not in proc.stdout  # every run is reused
+    assert "comparison section not written: --algos egac compares nothing" in proc.stdout
+    text = results.read_text()
+    assert _section(text, le.BEGIN, le.END) == _section(study["results"], le.BEGIN, le.END)
+    assert "--algos egac" in _section(text, le.ABL_BEGIN, le.ABL_END)
+    assert not other_json.exists()
+    (abl,) = json.loads((results.parent / "learning_efficiency_ablations.json").read_text()
+                        )["ablations"]
+    assert abl["values"] == study["abl_json"]["ablations"][0]["values"]
 
 
 def test_an_out_dir_of_another_budget_is_refused(study):
