@@ -30,7 +30,8 @@ interval, Agarwal et al. 2021):
   law alone, Eq. 12, near the best possible here), both measured by this script on the
   training env of the runs (same config and overrides, another env seed). The share of
   the random policy's 4-episode groups at or above it is recorded: it should be 0.
-- **episodes within N** (Fig. 8), **final critic loss level**: the mean of the
+- **episodes within N** (Fig. 8), **final episode return** (episodes ending in the last 10%
+  of the budget; ablation tables), **final critic loss level**: the mean of the
   ``train/critic_loss`` points logged in the last 10% of the budget (Fig. 11),
   **training time per run** and steps per second (Fig. 9-10);
 - **tracking error** (mean and steady-state, metres) of the deterministic policy on Exp. 1
@@ -112,8 +113,9 @@ REFERENCE_SEED = 10_007
 REFERENCE_ENVS = 128
 APPROX_BAND = 1.25
 """"≈ p" reproduces when the interval lies inside [p / APPROX_BAND, APPROX_BAND · p]."""
-CRITIC_TAIL = 0.1
-"""The final critic loss level: mean over the last 10% of the budget."""
+TAIL = 0.1
+"""The final critic loss level and the final episode return: means over the last 10% of the
+budget (the return of episodes that end there: every Eg-ac variant acts alone by then)."""
 SCALAR_TAGS = ("time/time_elapsed", "train/critic_loss")
 
 
@@ -583,6 +585,7 @@ METRICS = {  # column -> (heading, number kind)
     "wall_time": ("seconds to threshold", "seconds"),
     "episodes": ("episodes within N", "count"),
     "critic_loss": ("final critic loss", "loss"),
+    "final_return": ("final-10% episode return", "return"),
     "training_time_s": ("time per run [s]", "seconds"),
     "steps_per_second": ("steps/s", "count"),
     "exp1_mean_error": ("Exp. 1 mean error [m]", "error"),
@@ -616,7 +619,9 @@ def per_run_metrics(sweep_dir: Path, run_dirs: Sequence[Path], threshold: float,
     table = analysis.steps_to_threshold(data, threshold).set_index("run")
     summary = analysis.run_summary(data).set_index("run")
     critic = analysis.scalar_curve(data.scalars, "train/critic_loss")
-    tail = critic[critic["step"] > (1 - CRITIC_TAIL) * steps].groupby("run")["value"].mean()
+    tail = critic[critic["step"] > (1 - TAIL) * steps].groupby("run")["value"].mean()
+    ep = data.episodes
+    final_return = ep[ep["step"] > (1 - TAIL) * steps].groupby("run")["return"].mean()
     last = critic.groupby("run")["value"].last()
     rows = []
     for r in data.runs.itertuples(index=False):
@@ -626,6 +631,7 @@ def per_run_metrics(sweep_dir: Path, run_dirs: Sequence[Path], threshold: float,
                "steps": table.at[r.run, "steps"], "wall_time": table.at[r.run, "wall_time"],
                "episodes": float(summary.at[r.run, "episodes"]),
                "critic_loss": float(tail.get(r.run, last.get(r.run, math.nan))),
+               "final_return": float(final_return.get(r.run, math.nan)),
                "training_time_s": float(summary.at[r.run, "training_time_s"]),
                "steps_per_second": float(summary.at[r.run, "steps_per_second"])}
         ckpt = final_checkpoint(path, steps).resolve()
@@ -923,7 +929,7 @@ def render_ablations(report: Mapping[str, Any]) -> str:
     L += [""]
     for ab in report["ablations"]:
         L += [f"### Ablation: {ab['title']}", ""]
-        cols = ["steps", "episodes", "critic_loss", "exp1_steady_state_error",
+        cols = ["steps", "episodes", "final_return", "critic_loss", "exp1_steady_state_error",
                 "exp2_steady_state_error"]
         rows = []
         for v in ab["values"]:
