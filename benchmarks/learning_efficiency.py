@@ -995,7 +995,8 @@ def code_version() -> str:
 
     try:
         commit = git("rev-parse", "--short", "HEAD")
-        dirty = git("status", "--porcelain", "--", "egac", "conf", "benchmarks")
+        # The code only: the results this script writes into benchmarks/ are not code.
+        dirty = git("status", "--porcelain", "--", "egac", "conf", "benchmarks/*.py")
     except (OSError, subprocess.SubprocessError):
         return "unknown (no git)"
     if not commit:
