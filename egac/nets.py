@@ -88,12 +88,18 @@ class Actor(nn.Module):
         written as one chain without module calls or mode switches: bit for bit the eval
         forward, several times faster for one env (Fig. 20's acting time).
         """
-        h = obs / self.obs_scale
-        for layer in self.trunk:
-            if isinstance(layer, nn.Linear):
-                h = torch.addmm(layer.bias, h, layer.weight.t()).relu_()
+        h = _eval_trunk(self.trunk, obs / self.obs_scale)
         h = torch.addmm(self.head.bias, h, self.head.weight.t())
         return h.tanh_().mul_(self.action_bound)
+
+
+def _eval_trunk(trunk: nn.Sequential, h: Tensor) -> Tensor:
+    """:func:`mlp`'s trunk in eval mode (dropout off) as one ``addmm`` + ``relu_`` chain:
+    the products ``F.linear`` makes on 2-D inputs, bit for bit, without module calls."""
+    for layer in trunk:
+        if isinstance(layer, nn.Linear):
+            h = torch.addmm(layer.bias, h, layer.weight.t()).relu_()
+    return h
 
 
 class Critic(nn.Module):
@@ -233,6 +239,23 @@ class SquashedGaussianActor(nn.Module):
         h = self.trunk(obs / self.obs_scale)
         lo, hi = self.log_std_min, self.log_std_max
         return self.mean(h), lo + 0.5 * (hi - lo) * (torch.tanh(self.log_std(h)) + 1.0)
+
+    @torch.no_grad()
+    def act(self, obs: Tensor, deterministic: bool = False,
+            generator: torch.Generator | None = None) -> Tensor:
+        """The action of :meth:`forward` in eval mode (dropout off), without ``log_prob``:
+        ``(n, obs_dim) -> (n, act_dim)``. The same operations on the same draw from
+        ``generator``, bit for bit, as an ``addmm`` chain (no module calls or mode
+        switches); the deterministic action skips the σ head."""
+        h = _eval_trunk(self.trunk, obs / self.obs_scale)
+        u = torch.addmm(self.mean.bias, h, self.mean.weight.t())
+        if not deterministic:
+            lo, hi = self.log_std_min, self.log_std_max
+            log_std = torch.addmm(self.log_std.bias, h, self.log_std.weight.t())
+            log_std = lo + 0.5 * (hi - lo) * (torch.tanh(log_std) + 1.0)
+            eps = torch.randn(u.shape, generator=generator, device=u.device, dtype=u.dtype)
+            u = u + log_std.exp() * eps
+        return self.action_bound * torch.tanh(u)
 
     def forward(
         self, obs: Tensor, deterministic: bool = False, generator: torch.Generator | None = None,

@@ -198,3 +198,25 @@ def test_squashed_gaussian_deterministic_mode_is_scaled_tanh_of_the_mean() -> No
     huge, lp = actor(obs * 1e6)
     assert torch.isfinite(lp).all() and huge.abs().max() <= 0.05
     assert math.isfinite(log_prob.sum().item()) and log_std.shape == (32, ACT)
+
+
+@pytest.mark.parametrize("deterministic", [True, False])
+def test_acting_paths_are_the_eval_forward_bit_for_bit_with_dropout_on(deterministic) -> None:
+    """``act`` skips the module calls and mode switches, not a single rounding: the same
+    action as the eval-mode forward (same noise draw), and the modules' mode untouched."""
+    torch.manual_seed(0)
+    gauss = SquashedGaussianActor(OBS, ACT, hidden=(32, 32, 32), dropout=0.5,
+                                  action_bound=0.05, obs_scale=2.0).train()
+    det = Actor(OBS, ACT, hidden=(32, 32, 32), dropout=0.5, action_bound=0.05,
+                obs_scale=2.0).train()
+    obs = torch.randn(16, OBS)
+    acted = gauss.act(obs, deterministic, torch.Generator().manual_seed(3))
+    acted_mu = det.act(obs)
+    assert gauss.training and det.training
+    with torch.no_grad():
+        expected, _ = gauss.eval()(obs, deterministic, torch.Generator().manual_seed(3))
+        expected_mu = det.eval()(obs)
+    assert torch.equal(acted, expected) and torch.equal(acted_mu, expected_mu)
+    assert acted.shape == (16, ACT) and acted.abs().max() <= 0.05
+    if not deterministic:  # a sample, not the mean
+        assert not torch.equal(acted, gauss.act(obs, True))

@@ -130,9 +130,11 @@ def test_act_samples_within_bounds_and_is_deterministic_when_not_exploring() -> 
     sampled = agent.act(obs, 100)
     # tanh may round to ±1 in float32: the action space is the closed box [−b, b].
     assert sampled.shape == (512, ACT) and sampled.abs().max() <= BOUND
-    greedy = agent.act(obs, 100, explore=False)
-    assert not agent.actor.training
-    mean, _ = agent.actor.dist_params(obs)
+    agent.update(random_batch(), 100)  # leaves the actor in train mode
+    greedy = agent.act(obs, 100, explore=False)  # the eval forward, without a mode switch
+    assert agent.actor.training
+    with torch.no_grad():
+        mean, _ = agent.actor.eval().dist_params(obs)
     torch.testing.assert_close(greedy, BOUND * torch.tanh(mean))
     assert not torch.equal(sampled, greedy)
     warm = agent.act(obs, 10)  # before learning_starts: uniform on [−b, b]

@@ -229,9 +229,7 @@ class SAC(Learner):
         ``learning_starts``, then a sample of π(s) (explore) or b·tanh(mean) (not)."""
         if explore and global_step < self._learning_starts:
             return self.random_action(obs.shape[0])
-        fast.mode(self.actor, False)
-        action, _ = self.actor(obs, deterministic=not explore, generator=self.generator)
-        return action
+        return self.actor.act(obs, deterministic=not explore, generator=self.generator)
 
     # ---------------------------------------------------------------------------- learning
     def update(self, batch: Batch, global_step: int) -> dict[str, Tensor]:
