@@ -13,6 +13,14 @@ stratified-bootstrap interval.
     python benchmarks/guide_effect.py runs/learning_efficiency/sweeps/compare \\
         --threshold -8.492 --seeds 5
 
+With ``--by variant`` the runs are grouped by their swept overrides (the seed left out)
+instead of by algorithm, over one or more sweeps sharing the cutoff, and each group is
+compared with ``--reference``: e.g. the η-cap and θᴱ ablations against the paper
+setting (the comparison's Eg-ac runs, group ``egac``)::
+
+    python benchmarks/guide_effect.py runs/learning_efficiency/sweeps/{compare,\\
+        ablation_eta_cap,ablation_theta_e} --threshold -8.492 --by variant
+
 ``--json`` writes the numbers.
 """
 
@@ -20,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -31,18 +40,49 @@ from egac import analysis
 WINDOWS = (0, 1000, 2000, 3000, 4000, 6000, 10_000, 20_001)
 
 
+def variant(overrides: str, algo: str) -> str:
+    """A run's swept overrides without its seed and algorithm (``algo`` when none is left):
+    ``algo.arc.eta_cap=0.5,seed=2`` -> ``algo.arc.eta_cap=0.5``, ``+algo=egac,seed=0`` ->
+    ``egac``."""
+    parts = [o for o in re.split(r",(?![^\[]*\])", overrides or "")
+             if o and not o.startswith(("seed=", "+algo=", "algo="))]
+    return ",".join(parts) or algo
+
+
+def load_sweeps(paths: Sequence[Path]) -> analysis.SweepData:
+    """One :class:`analysis.SweepData` over several sweeps (run names prefixed with the
+    sweep's directory name when there are several)."""
+    parts = [analysis.load(p) for p in paths]
+    if len(parts) == 1:
+        return parts[0]
+
+    def joined(attr: str) -> pd.DataFrame:
+        return pd.concat([getattr(d, attr).assign(run=d.root.name + "/" + getattr(d, attr)["run"])
+                          for d in parts], ignore_index=True)
+
+    return analysis.SweepData(parts[0].root.parent, joined("runs"), joined("scalars"),
+                              joined("episodes"))
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("sweep", type=Path)
+    p.add_argument("sweeps", type=Path, nargs="+", metavar="sweep")
     p.add_argument("--threshold", type=float, required=True)
+    p.add_argument("--by", choices=("algo", "variant"), default="algo",
+                   help="group runs by algorithm or by swept overrides (default: %(default)s)")
+    p.add_argument("--reference", default="egac",
+                   help="the group the others are compared with (default: %(default)s)")
     p.add_argument("--cutoff", type=int, default=3000, help="Eg-ac's algo.arc.cutoff_step")
     p.add_argument("--seeds", type=int, default=None, help="only seeds 0..S-1")
     p.add_argument("--reps", type=int, default=10_000)
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
 
-    data = analysis.load(args.sweep)
-    runs, ep = data.runs, data.episodes
+    data = load_sweeps(args.sweeps)
+    runs, ep = data.runs.copy(), data.episodes.copy()
+    if args.by == "variant":  # the group label replaces the algorithm name in every table
+        label = {r.run: variant(r.overrides, r.algo) for r in runs.itertuples(index=False)}
+        runs["algo"], ep["algo"] = runs["run"].map(label), ep["run"].map(label)
     if args.seeds is not None:
         runs = runs[runs["seed"].astype(int) < args.seeds]
         ep = ep[ep["run"].isin(set(runs["run"]))]
@@ -55,17 +95,23 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     per_run["steps"] -= args.cutoff  # steps after the cutoff (the budget too, if censored)
     agg = analysis.aggregate(per_run, "steps", reps=args.reps)
     out: dict[str, Any] = {
-        "sweep": str(args.sweep), "threshold": args.threshold, "cutoff": args.cutoff,
+        "sweeps": [str(x) for x in args.sweeps], "by": args.by, "threshold": args.threshold,
+        "cutoff": args.cutoff,
         "mean_return_by_window": {str(k): v for k, v in by_window.to_dict("index").items()},
         "steps_to_threshold_after_cutoff": agg.to_dict("records"),
     }
-    algos = [a for a in ("egac", "ddpg", "sac") if a in set(per_run["algo"])]
-    for other in (a for a in algos if a != "egac"):
-        if "egac" in algos:
-            out[f"ratio_after_cutoff_egac_{other}"] = analysis.ratio(
-                per_run, "egac", other, "steps", reps=args.reps)
+    groups = sorted(set(per_run["algo"]))
+    if args.reference not in groups and args.by == "variant":
+        p.error(f"--reference {args.reference!r}: no such group; the groups are "
+                f"{', '.join(groups)}")
+    for other in (g for g in groups if g != args.reference and args.reference in groups):
+        # algo: Eg-ac / each other algorithm; variant: each value / the reference.
+        num, den = ((args.reference, other) if args.by == "algo" else (other, args.reference))
+        out[f"ratio_after_cutoff_{num}_{den}"] = analysis.ratio(
+            per_run, num, den, "steps", reps=args.reps)
 
-    print(f"mean training-episode return per step window ({args.sweep}):")
+    print(f"mean training-episode return per step window "
+          f"({', '.join(map(str, args.sweeps))}):")
     print(by_window.round(2).to_string())
     print(f"\nsteps after step {args.cutoff} until a 4-episode group (of episodes from "
           f"then on) averages >= {args.threshold} (IQM [95% CI], censored at the budget):")
