@@ -237,8 +237,12 @@ class SquashedGaussianActor(nn.Module):
     def dist_params(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """``obs (B, obs_dim) -> (mean, log_std)``, each ``(B, act_dim)``, of the Gaussian on u."""
         h = self.trunk(obs / self.obs_scale)
+        return self.mean(h), self._squash_log_std(self.log_std(h))
+
+    def _squash_log_std(self, x: Tensor) -> Tensor:
+        """The σ head's output squashed smoothly into ``log_std_bounds``."""
         lo, hi = self.log_std_min, self.log_std_max
-        return self.mean(h), lo + 0.5 * (hi - lo) * (torch.tanh(self.log_std(h)) + 1.0)
+        return lo + 0.5 * (hi - lo) * (torch.tanh(x) + 1.0)
 
     @torch.no_grad()
     def act(self, obs: Tensor, deterministic: bool = False,
@@ -250,9 +254,8 @@ class SquashedGaussianActor(nn.Module):
         h = _eval_trunk(self.trunk, obs / self.obs_scale)
         u = torch.addmm(self.mean.bias, h, self.mean.weight.t())
         if not deterministic:
-            lo, hi = self.log_std_min, self.log_std_max
-            log_std = torch.addmm(self.log_std.bias, h, self.log_std.weight.t())
-            log_std = lo + 0.5 * (hi - lo) * (torch.tanh(log_std) + 1.0)
+            log_std = self._squash_log_std(
+                torch.addmm(self.log_std.bias, h, self.log_std.weight.t()))
             eps = torch.randn(u.shape, generator=generator, device=u.device, dtype=u.dtype)
             u = u + log_std.exp() * eps
         return self.action_bound * torch.tanh(u)
