@@ -101,10 +101,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "steps_to_threshold_after_cutoff": agg.to_dict("records"),
     }
     groups = sorted(set(per_run["algo"]))
-    if args.reference not in groups and args.by == "variant":
-        p.error(f"--reference {args.reference!r}: no such group; the groups are "
-                f"{', '.join(groups)}")
-    for other in (g for g in groups if g != args.reference and args.reference in groups):
+    if args.reference not in groups:
+        if args.by == "variant":  # by algorithm, a sweep without Eg-ac just has no ratios
+            p.error(f"--reference {args.reference!r}: no such group; the groups are "
+                    f"{', '.join(groups)}")
+        groups = []
+    for other in (g for g in groups if g != args.reference):
         # algo: Eg-ac / each other algorithm; variant: each value / the reference.
         num, den = ((args.reference, other) if args.by == "algo" else (other, args.reference))
         out[f"ratio_after_cutoff_{num}_{den}"] = analysis.ratio(
