@@ -4,13 +4,11 @@ timings are never asserted)."""
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
+from conftest import load_benchmark
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_sim.py"
 FIELDS = {"backend", "num_envs", "mode", "device", "steps_per_s", "step_ms", "compile_s",
           "peak_mem_mb", "peak_mem_kind", "state_mb", "substeps", "torch", "cpu_model",
           "threads", "date", "check_finite", "steps_per_s_best", "repeats"}
@@ -18,10 +16,7 @@ FIELDS = {"backend", "num_envs", "mode", "device", "steps_per_s", "step_ms", "co
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_sim", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("bench_sim")
 
 
 def test_tiny_run_writes_json_and_csv_records_with_every_field(bench, tmp_path, capsys):

@@ -5,13 +5,11 @@ the SB3 rows are checked for the case where Stable-Baselines3 is not installed."
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
+from conftest import load_benchmark
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_train.py"
 TINY = ["--steps", "12", "--warmup", "2", "--repeats", "2", "--batch-size", "16",
         "--learning-starts", "16", "--no-env-compile",
         "--set", "algo.actor_hidden=[16,16]", "--set", "algo.critic_state_hidden=[16]",
@@ -28,10 +26,7 @@ FIELDS = {"library", "algo", "variant", "num_envs", "utd", "steps_per_s", "steps
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_train", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("bench_train")
 
 
 def test_egac_run_writes_json_and_csv_records_with_every_field(bench, tmp_path, capsys):

@@ -3,23 +3,19 @@ the threshold, grouped by algorithm or by swept overrides over several sweeps.""
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pandas as pd
 import pytest
 import yaml
+from conftest import load_benchmark
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "guide_effect.py"
 CUTOFF = 100
 
 
 @pytest.fixture(scope="module")
 def ge():
-    spec = importlib.util.spec_from_file_location("guide_effect", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("guide_effect")
 
 
 def _run(root: Path, overrides: str, algo: str, seed: int, learned_at: int) -> None:

@@ -4,7 +4,6 @@ evaluations, the RESULTS section, the JSON, and resuming (behaviour only: no num
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -12,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import load_benchmark
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "learning_efficiency.py"
@@ -25,12 +25,7 @@ VERDICTS = {"yes", "no", "inconclusive", "inconclusive (censored)", "n/a (no run
 
 @pytest.fixture(scope="module")
 def le():
-    spec = importlib.util.spec_from_file_location("learning_efficiency", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up there
-    spec.loader.exec_module(module)
-    yield module
-    del sys.modules[spec.name]
+    return load_benchmark("learning_efficiency")
 
 
 def _run(tmp: Path) -> subprocess.CompletedProcess[str]:
