@@ -32,11 +32,8 @@ from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 from egac.algos.ddpg import DDPG, DDPGConfig
 from egac.algos.egac import EgAC, EgACConfig
 from egac.algos.sac import SAC, SACConfig
+from egac.checks import ConfigError
 from egac.sim.config import DisturbanceConfig, EnvConfig, TargetConfig
-
-
-class ConfigError(ValueError):
-    """A configuration value that cannot work; the message starts with the dotted key."""
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ import torch
 from torch import Tensor, nn
 
 from egac.buffer import Batch
+from egac.checks import check
 
 M = TypeVar("M", bound=nn.Module)
 
@@ -54,12 +55,6 @@ class Learner(Protocol):
     def load_state_dict(self, sd: dict[str, Any]) -> None:
         """Restore from :meth:`state_dict`."""
         ...
-
-
-def check(cond: bool, key: str, msg: str) -> None:
-    """Config validation: ``ValueError("algo.lr_actor: must be > 0, got -1")``."""
-    if not cond:
-        raise ValueError(f"{key}: {msg}")
 
 
 def check_widths(widths: Sequence[int], key: str, min_layers: int = 0) -> None:

@@ -30,9 +30,9 @@ from egac.algos.guide import (
     EncouragerConfig,
     HRLPConfig,
     joint_blend,
-    tracking_error,
 )
 from egac.buffer import Batch
+from egac.sim.obs import arm_position, tracking_error
 
 
 @dataclass
@@ -71,7 +71,7 @@ class GuideBlend:
         return a_e, eta
 
     def __call__(self, obs: Tensor, mu: Tensor, a_e: Tensor, eta: Tensor) -> Tensor:
-        return joint_blend(obs[:, 0:3], mu, a_e, eta, self.bound)
+        return joint_blend(arm_position(obs), mu, a_e, eta, self.bound)
 
 
 class EgAC(Learner):
@@ -111,7 +111,7 @@ class EgAC(Learner):
             return a_mu
         eta = self.arc.sample(obs.shape[0], cap, obs.device, obs.dtype)
         with torch.no_grad():
-            a = joint_blend(obs[:, 0:3], a_mu, a_e, eta, self.action_bound)
+            a = joint_blend(arm_position(obs), a_mu, a_e, eta, self.action_bound)
         self._record(eta, a, a_mu, a_e)
         return a
 

@@ -12,14 +12,10 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from egac.algos.base import check
+from egac.checks import check
 from egac.sim import kinematics as kin
 from egac.sim.dynamics import wrap_angle
-
-
-def tracking_error(obs: Tensor) -> Tensor:
-    """e = p_t − p_a, the error toward the target, ``(n, 3)``."""
-    return obs[..., 6:9] - obs[..., 0:3]
+from egac.sim.obs import tracking_error
 
 
 # ------------------------------------------------------------------------------ configs
