@@ -1,0 +1,75 @@
+"""The learners compute what they computed before the single-update rewrite.
+
+``tests/reference/reference_ec05839.pt`` holds numbers recorded from the learners of
+commit ec05839 (autograd + ``torch.optim.Adam``, ``algo.compile=false``) by
+``tests/reference/record.py``: update metrics and learner states after six updates, the
+actions of a sequence of ``act`` calls, and a short training run's episode returns and
+final parameters. The same config and seed must give the same numbers, to floating-point
+rounding, through the uncompiled and the compiled update alike.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+HERE = Path(__file__).resolve().parent / "reference"
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
+
+
+def _load_recorder() -> Any:
+    spec = importlib.util.spec_from_file_location("reference_record", HERE / "record.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["reference_record"] = module
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        del sys.modules["reference_record"]
+    return module
+
+
+rec = _load_recorder()
+REF = torch.load(HERE / "reference_ec05839.pt", weights_only=True)
+ALGOS = sorted(REF)
+
+
+def close(actual: torch.Tensor, expected: torch.Tensor, what: str, tol: float) -> None:
+    torch.testing.assert_close(actual, expected, rtol=tol, atol=tol, msg=what)
+
+
+@pytest.mark.parametrize("compiled", [False, True], ids=["uncompiled", "compiled"])
+@pytest.mark.parametrize("algo", ALGOS)
+def test_updates_match_the_recorded_ones(algo: str, compiled: bool,
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(rec.NETS, "compile", compiled)
+    got = rec.record_updates(algo)
+    ref = REF[algo]["updates"]
+    for i, (g, r) in enumerate(zip(got["metrics"], ref["metrics"], strict=True)):
+        assert g.keys() == r.keys()
+        for k in r:
+            close(g[k], r[k], f"update {i}: {k}", 1e-5)
+    assert got["state"].keys() == ref["state"].keys()
+    for k, v in ref["state"].items():
+        close(got["state"][k], v, k, 1e-5)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_actions_match_the_recorded_ones(algo: str) -> None:
+    # Exact: acting draws from the learner's generators in a fixed order, no arithmetic
+    # that compiling or a rewrite of the update could reorder.
+    for i, (g, r) in enumerate(zip(rec.record_acts(algo), REF[algo]["acts"], strict=True)):
+        assert torch.equal(g, r), f"act call {i}"
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_a_short_training_run_matches_the_recorded_one(algo: str) -> None:
+    got, ref = rec.record_train(algo), REF[algo]["train"]
+    assert torch.equal(got["episode_length"], ref["episode_length"])
+    close(got["episode_return"], ref["episode_return"], "episode returns", 1e-4)
+    for k, v in ref["state"].items():
+        close(got["state"][k], v, k, 1e-4)
