@@ -32,6 +32,7 @@ from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 from egac.algos.ddpg import DDPG, DDPGConfig
 from egac.algos.egac import EgAC, EgACConfig
 from egac.algos.sac import SAC, SACConfig
+from egac.algos.td3 import TD3, TD3Config
 from egac.checks import ConfigError
 from egac.sim.config import DisturbanceConfig, EnvConfig, TargetConfig
 
@@ -50,6 +51,7 @@ ALGOS: dict[str, AlgoSpec] = {
     "ddpg": AlgoSpec(DDPGConfig, DDPG),
     "sac": AlgoSpec(SACConfig, SAC),
     "egac": AlgoSpec(EgACConfig, EgAC),
+    "td3": AlgoSpec(TD3Config, TD3),
 }
 """The learners ``+algo=<name>`` can choose; ``algo.name`` in the config is the key."""
 

@@ -8,7 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from egac.algos import DDPG, DDPGConfig
-from egac.algos.ddpg import compute_loss_pi, compute_loss_q, compute_q_target
+from egac.algos.td3 import compute_loss_pi, compute_loss_q, compute_q_target
 from egac.buffer import Batch, ReplayBuffer
 
 OBS, ACT, BOUND = 9, 3, 0.05

@@ -131,3 +131,9 @@ def test_egac_learns_to_reach_the_drifting_target(tmp_path: Path) -> None:
     trained, random = train_and_compare("egac", tmp_path, "seed=0", "train.total_steps=3000")
     assert trained["compile_seconds"] is not None, "the compiled update fell back to eager"
     assert_learned(trained, random)
+
+
+def test_td3_learns_to_reach_the_drifting_target(tmp_path: Path) -> None:
+    trained, random = train_and_compare("td3", tmp_path, "seed=0", "train.total_steps=3000")
+    assert trained["compile_seconds"] is not None, "the compiled update fell back to eager"
+    assert_learned(trained, random)

@@ -71,5 +71,9 @@ def test_a_short_training_run_matches_the_recorded_one(algo: str) -> None:
     got, ref = rec.record_train(algo), REF[algo]["train"]
     assert torch.equal(got["episode_length"], ref["episode_length"])
     close(got["episode_return"], ref["episode_return"], "episode returns", 1e-4)
+    # Over the run's 400 updates Adam turns per-update rounding (1e-7) into up to ~lr per
+    # step where a gradient is itself rounding noise. Measured: the rewrite is within 1.5e-3
+    # of the recorded parameters; the old implementation's own compiled update was 1.1e-2
+    # away from its eager one on this run.
     for k, v in ref["state"].items():
-        close(got["state"][k], v, k, 1e-4)
+        torch.testing.assert_close(got["state"][k], v, rtol=0, atol=5e-3, msg=k)

@@ -79,7 +79,8 @@ def learner_state(learner: Any) -> dict[str, torch.Tensor]:
     for name in ("actor_opt", "critic_opt", "ent_coef_opt"):
         opt = getattr(inner, name, None)
         if opt is not None:
-            for i, st in enumerate(opt.state.values()):
+            # The state dict's format, torch.optim.Adam's, which both implementations write.
+            for i, st in opt.state_dict()["state"].items():
                 out |= {f"{name}.{i}.{k}": v.detach().clone() for k, v in st.items()
                         if k != "step"}
     if hasattr(inner, "log_ent_coef"):

@@ -1,9 +1,11 @@
-"""The compiled update (egac/algos/fast.py) computes what the eager update computes.
+"""The one update per learner (egac/algos/functional.py), compiled and not.
 
-Compiled kernels reorder floating-point sums, so the comparison is to rounding (float32
-updates agree to ~1e-7 per step; Adam turns that into ~lr where a gradient is exactly
-rounding noise, which takes many more steps than these tests make). Dropout masks must be
-identical: the compiled graph draws them from the global RNG as eager mode does.
+Compiled, the update computes what it computes uncompiled: compiled kernels reorder
+floating-point sums, so the comparison is to rounding (float32 updates agree to ~1e-7 per
+step; Adam turns that into ~lr where a gradient is exactly rounding noise, which takes many
+more steps than these tests make). Dropout masks must be identical: the compiled graph
+draws them from the global RNG as uncompiled code does. Its Adam is ``torch.optim.Adam``'s
+algorithm, and its state loads from and into ``torch.optim.Adam``'s format.
 """
 
 from __future__ import annotations
@@ -16,8 +18,9 @@ import pytest
 import torch
 from torch import Tensor
 
-from egac.algos import DDPG, SAC, DDPGConfig, SACConfig
+from egac.algos import DDPG, SAC, TD3, DDPGConfig, SACConfig, TD3Config
 from egac.algos.egac import EgAC, EgACConfig
+from egac.algos.functional import Adam, adam_step
 from egac.algos.guide import ARCConfig
 from egac.buffer import Batch
 
@@ -42,6 +45,8 @@ def batch(seed: int, n: int = 32) -> Batch:
 def make(algo: str, compiled: bool, **kw: Any) -> DDPG | SAC | EgAC:
     if algo == "ddpg":
         return DDPG(OBS, ACT, BOUND, DDPGConfig(**NETS, compile=compiled, **kw), seed=5)
+    if algo == "td3":
+        return TD3(OBS, ACT, BOUND, TD3Config(**NETS, compile=compiled, **kw), seed=5)
     if algo == "sac":
         return SAC(OBS, ACT, BOUND, SACConfig(**NETS, compile=compiled, **kw), seed=5)
     return EgAC(OBS, ACT, BOUND, EgACConfig(**NETS, compile=compiled, **kw), seed=5)
@@ -58,7 +63,7 @@ def state(learner: DDPG | SAC | EgAC) -> dict[str, Tensor]:
     out |= {f"critic.{k}": v for k, v in inner.critic.state_dict().items()}
     out |= {f"critic_target.{k}": v for k, v in inner.critic_target.state_dict().items()}
     for name, opt in (("actor_opt", inner.actor_opt), ("critic_opt", inner.critic_opt)):
-        for i, st in enumerate(opt.state.values()):
+        for i, st in opt.state_dict()["state"].items():
             out |= {f"{name}.{i}.{k}": v for k, v in st.items()}
     if isinstance(inner, SAC):
         out["log_ent_coef"] = inner.log_ent_coef.detach()
@@ -68,6 +73,8 @@ def state(learner: DDPG | SAC | EgAC) -> dict[str, Tensor]:
 CASES = [
     pytest.param("ddpg", {"dropout": 0.5}, [100] * 4, id="ddpg-dropout"),
     pytest.param("sac", {}, [100] * 4, id="sac-auto-alpha"),
+    # Delay 2: an update with the actor step, one without, twice (two graphs).
+    pytest.param("td3", {}, [100] * 4, id="td3"),
     # The guide on for two updates, then past the cutoff (a second graph without the blend).
     pytest.param("egac", {"arc": ARCConfig(eta_cap=0.5, cutoff_step=102)}, [100, 101, 102, 103],
                  id="egac-guided-then-off"),
@@ -75,19 +82,19 @@ CASES = [
 
 
 @pytest.mark.parametrize(("algo", "kw", "steps"), CASES)
-def test_compiled_update_matches_the_eager_update(algo: str, kw: dict[str, Any],
+def test_compiled_update_matches_the_uncompiled_update(algo: str, kw: dict[str, Any],
                                                   steps: list[int]) -> None:
-    eager, compiled = make(algo, False, **kw), make(algo, True, **kw)
-    m_eager, m_compiled = run(eager, steps), run(compiled, steps)
+    plain, compiled = make(algo, False, **kw), make(algo, True, **kw)
+    m_plain, m_compiled = run(plain, steps), run(compiled, steps)
     assert compiled.compile_seconds is not None and compiled.compile_seconds > 0
-    for a, b in zip(m_eager, m_compiled, strict=True):
+    for a, b in zip(m_plain, m_compiled, strict=True):
         assert a.keys() == b.keys()
         for k in a:
             assert b[k].shape == () and not b[k].requires_grad
             torch.testing.assert_close(b[k], a[k], rtol=1e-5, atol=1e-6, msg=k)
-    s_eager, s_compiled = state(eager), state(compiled)
-    assert s_eager.keys() == s_compiled.keys()
-    for k, v in s_eager.items():
+    s_plain, s_compiled = state(plain), state(compiled)
+    assert s_plain.keys() == s_compiled.keys()
+    for k, v in s_plain.items():
         torch.testing.assert_close(s_compiled[k], v, rtol=1e-5, atol=1e-5, msg=k)
     # It learned: the parameters moved (the comparison above is not between two no-ops).
     fresh = state(make(algo, False, **kw))
@@ -119,12 +126,12 @@ def test_compiled_learner_checkpoints_and_resumes_exactly() -> None:
         assert all(torch.equal(x[k], y[k]) for k in x)
     assert all(torch.equal(v, state(b)[k]) for k, v in state(a).items())
 
-    # The eager learner reads the same checkpoint and continues from the same state.
+    # The uncompiled learner reads the same checkpoint and continues from the same state.
     c = make("ddpg", False)
     c.load_state_dict(restore(saved))
-    eager_cont = [c.update(batch(10 + i), 100) for i in range(2)]
+    plain_cont = [c.update(batch(10 + i), 100) for i in range(2)]
     assert c.actor_opt.state_dict()["state"][0]["step"].item() == 5
-    for x, y in zip(cont, eager_cont, strict=True):
+    for x, y in zip(cont, plain_cont, strict=True):
         torch.testing.assert_close(y["critic_loss"], x["critic_loss"], rtol=1e-5, atol=1e-6)
 
 
@@ -142,43 +149,44 @@ def test_a_failed_compile_falls_back_to_eager_with_a_warning(
         caplog: pytest.LogCaptureFixture) -> None:
     cfg = DDPGConfig(**NETS)
     compiled = DDPG(OBS, ACT, BOUND, cfg, seed=5, action_transform=Untraceable())
-    eager = DDPG(OBS, ACT, BOUND, DDPGConfig(**NETS, compile=False), seed=5,
+    plain = DDPG(OBS, ACT, BOUND, DDPGConfig(**NETS, compile=False), seed=5,
                  action_transform=Untraceable())
-    with caplog.at_level(logging.WARNING, logger="egac.algos.fast"):
+    with caplog.at_level(logging.WARNING, logger="egac.algos.functional"):
         m_c = run(compiled, [100, 100])
     assert "DDPG update: torch.compile failed" in caplog.text
     assert "algo.compile=false" in caplog.text
+    assert "running the update uncompiled" in caplog.text
     assert compiled.compile_seconds is None
-    m_e = run(eager, [100, 100])
-    # Nothing ran half-way before the failure: the fallback's results are eager's, exactly.
+    m_e = run(plain, [100, 100])
+    # Nothing ran half-way before the failure: the fallback gives the uncompiled results.
     for a, b in zip(m_e, m_c, strict=True):
         assert all(torch.equal(a[k], b[k]) for k in a)
-    assert all(torch.equal(v, state(compiled)[k]) for k, v in state(eager).items())
+    assert all(torch.equal(v, state(compiled)[k]) for k, v in state(plain).items())
 
 
 def test_learners_share_the_compiled_graph_and_keep_their_own_state() -> None:
     # Parameters and optimiser state are graph inputs, not constants: a second learner
     # reuses the first one's compiled code and updates only its own tensors.
-    a, b, eager = make("ddpg", True), make("ddpg", True), make("ddpg", False)
+    a, b, plain = make("ddpg", True), make("ddpg", True), make("ddpg", False)
     a.update(batch(0), 100)
     a_before = state(a)
     b.update(batch(1), 100)
-    eager.update(batch(1), 100)
+    plain.update(batch(1), 100)
     assert all(torch.equal(v, state(a)[k]) for k, v in a_before.items())
-    for k, v in state(eager).items():
+    for k, v in state(plain).items():
         torch.testing.assert_close(state(b)[k], v, rtol=1e-5, atol=1e-6, msg=k)
 
 
 def test_more_graphs_than_dynamos_default_limit_still_compile() -> None:
     # Each batch shape is a graph of its own, shared by all DDPG learners of the process;
     # dynamo's default limit of 8 per code object would fail the ninth (fullgraph) and
-    # silently leave a notebook or test session on the eager update.
+    # silently leave a notebook or test session on the uncompiled update.
     tiny = {**NETS, "actor_hidden": [8], "critic_state_hidden": [], "critic_action_hidden": [],
             "critic_joint_hidden": [8], "batch_size": 8, "learning_starts": 8}
     for n in range(9, 19):
         agent = DDPG(OBS, ACT, BOUND, DDPGConfig(**tiny), seed=n)
         agent.update(batch(n, n=n), 100)
-        assert agent.compile_seconds is not None, f"batch of {n}: fell back to eager"
+        assert agent.compile_seconds is not None, f"batch of {n}: fell back to uncompiled"
 
 
 class UntraceableLater(Untraceable):
@@ -190,17 +198,54 @@ class UntraceableLater(Untraceable):
 
 def test_a_later_graph_that_fails_to_compile_falls_back_too(
         caplog: pytest.LogCaptureFixture) -> None:
-    # E.g. Eg-ac's second graph at its cutoff: the run must go on, eagerly.
+    # E.g. Eg-ac's second graph at its cutoff: the run must go on, uncompiled.
     compiled = DDPG(OBS, ACT, BOUND, DDPGConfig(**NETS), seed=5,
                     action_transform=UntraceableLater())
-    eager = DDPG(OBS, ACT, BOUND, DDPGConfig(**NETS, compile=False), seed=5,
+    plain = DDPG(OBS, ACT, BOUND, DDPGConfig(**NETS, compile=False), seed=5,
                  action_transform=UntraceableLater())
     steps = [100, 100, 200, 200]
-    with caplog.at_level(logging.WARNING, logger="egac.algos.fast"):
+    with caplog.at_level(logging.WARNING, logger="egac.algos.functional"):
         m_c = run(compiled, steps)
     assert compiled.compile_seconds is not None  # the first graph compiled and ran
     assert "torch.compile failed" in caplog.text and not compiled._step.compiled
-    m_e = run(eager, steps)
+    m_e = run(plain, steps)
     for a, b in zip(m_e, m_c, strict=True):
         for k in a:
             torch.testing.assert_close(b[k], a[k], rtol=1e-5, atol=1e-6, msg=k)
+
+
+def test_adam_step_is_torch_optim_adams_step() -> None:
+    g = torch.Generator().manual_seed(0)
+    params = [torch.randn(5, 3, generator=g), torch.randn(7, generator=g)]
+    ours = [p.clone() for p in params]
+    theirs = [p.clone().requires_grad_(True) for p in params]
+    adam = Adam(ours, lr=3e-3, betas=(0.8, 0.99), eps=1e-6)
+    reference = torch.optim.Adam(theirs, lr=3e-3, betas=(0.8, 0.99), eps=1e-6)
+    for _ in range(20):
+        grads = [torch.randn(p.shape, generator=g) * 1e-2 for p in params]
+        adam_step(adam, adam.tensors(), grads)
+        for p, grad in zip(theirs, grads, strict=True):
+            p.grad = grad.clone()
+        reference.step()
+    for a, b in zip(ours, theirs, strict=True):
+        torch.testing.assert_close(a, b.detach(), rtol=1e-6, atol=1e-7)
+    # The state dicts have one format: each loads into the other.
+    ours_sd, theirs_sd = adam.state_dict(), reference.state_dict()
+    assert ours_sd["state"].keys() == theirs_sd["state"].keys()
+    for i, st in theirs_sd["state"].items():
+        assert ours_sd["state"][i]["step"].item() == st["step"].item() == 20
+        torch.testing.assert_close(ours_sd["state"][i]["exp_avg_sq"], st["exp_avg_sq"])
+    fresh = Adam([p.clone() for p in params], lr=3e-3, betas=(0.8, 0.99), eps=1e-6)
+    fresh.load_state_dict(theirs_sd)
+    torch.testing.assert_close(fresh.exp_avg[0], theirs_sd["state"][0]["exp_avg"])
+    assert fresh.step.item() == 20
+    again = torch.optim.Adam([p.clone().requires_grad_(True) for p in params], lr=3e-3)
+    again.load_state_dict(ours_sd)
+    assert again.state_dict()["state"][1]["step"].item() == 20
+
+
+def test_adam_refuses_a_state_for_other_tensors() -> None:
+    adam = Adam([torch.zeros(3), torch.zeros(2)], lr=1e-3)
+    other = torch.optim.Adam([torch.zeros(3, requires_grad=True)], lr=1e-3)
+    with pytest.raises(ValueError, match="state for \\[1\\] tensors, this optimiser has 2"):
+        adam.load_state_dict(other.state_dict())

@@ -1,0 +1,195 @@
+"""The update as a pure function of tensors, and the step that runs it compiled or not.
+
+Every learner has exactly one update (``_update`` in its file): gradients with
+:func:`torch.func.grad_and_value` (or ``vjp``) over :func:`torch.func.functional_call` of
+its networks, Adam's step written out by :func:`adam_step` on the :class:`Adam` state's
+tensors, the Polyak step as one ``_foreach_lerp_``. Written this way the update is
+
+- compilable whole (``fullgraph=True``): inductor fuses the element-wise work around the
+  matrix products — several times fewer kernels than autograd's ``backward()`` plus
+  ``torch.optim.Adam.step()`` on a CPU, where those calls cost more than the products
+  (benchmarks/RESULTS.md);
+- the same arithmetic uncompiled (``algo.compile=false``, or when compiling fails), so
+  there is no second update to keep in step with the first;
+- a function of its parameters, which ``torch.func.vmap`` can map over stacked members.
+
+What stays the same as ``backward()`` + ``torch.optim.Adam`` (tests/test_reference.py
+compares with numbers recorded from that implementation, tests/test_functional.py with
+``torch.optim.Adam`` itself): the losses (the learners' ``compute_*`` functions), Adam's
+single-tensor algorithm with its float64 bias corrections, and the random draws (noise is
+drawn outside the update from the learners' generators in a fixed order; dropout inside it,
+with ``fallback_random`` when compiled, i.e. from the global RNG as eager mode draws it).
+Compiled kernels reorder floating-point sums, so compiled and uncompiled agree to rounding
+(about 1e-7 per update), not bit for bit.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import torch
+from torch import Tensor
+
+log = logging.getLogger(__name__)
+
+COMPILE_OPTIONS = {"fallback_random": True}
+"""Inductor options: random ops (dropout) through aten, drawing what eager mode draws."""
+
+
+class Adam:
+    """The state of Adam (Kingma & Ba 2015) over a list of tensors, stepped by :func:`adam_step`.
+
+    ``torch.optim.Adam``'s algorithm without weight decay or amsgrad; its state dict has
+    ``torch.optim.Adam``'s format (``state[i]`` with ``step``, ``exp_avg``,
+    ``exp_avg_sq``; one ``param_groups`` entry), so checkpoints read and written by a
+    ``torch.optim.Adam`` load here and the other way round. All of a group's tensors take
+    their steps together, so one step count serves them all (saved per tensor, as Adam does).
+    """
+
+    def __init__(self, params: Iterable[Tensor], lr: float,
+                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> None:
+        self.params = list(params)
+        if not self.params:
+            raise ValueError("Adam: no parameters")
+        self.lr, self.eps = float(lr), float(eps)
+        self.beta1, self.beta2 = float(betas[0]), float(betas[1])
+        device = self.params[0].device
+        self.step = torch.zeros((), dtype=torch.float32, device=device)
+        self.exp_avg = [torch.zeros_like(p, memory_format=torch.preserve_format)
+                        for p in self.params]
+        self.exp_avg_sq = [torch.zeros_like(p, memory_format=torch.preserve_format)
+                           for p in self.params]
+
+    def tensors(self) -> tuple[list[Tensor], list[Tensor], list[Tensor], Tensor]:
+        """``(params, exp_avg, exp_avg_sq, step)``: what a compiled update takes as inputs."""
+        return self.params, self.exp_avg, self.exp_avg_sq, self.step
+
+    def state_dict(self) -> dict[str, Any]:
+        state = {i: {"step": self.step.detach().clone().cpu(), "exp_avg": m,
+                     "exp_avg_sq": v}
+                 for i, (m, v) in enumerate(zip(self.exp_avg, self.exp_avg_sq, strict=True))}
+        group = {"lr": self.lr, "betas": (self.beta1, self.beta2), "eps": self.eps,
+                 "weight_decay": 0.0, "amsgrad": False, "maximize": False,
+                 "params": list(range(len(self.params)))}
+        return {"state": state, "param_groups": [group]}
+
+    def load_state_dict(self, sd: dict[str, Any]) -> None:
+        """Restore moments and step in place (compiled updates keep their input tensors).
+
+        An empty ``state`` (an optimiser that never stepped) restores the initial state.
+        """
+        state = sd["state"]
+        groups = sd["param_groups"]
+        if len(groups) != 1 or len(groups[0]["params"]) != len(self.params):
+            raise ValueError(f"Adam: state for {[len(g['params']) for g in groups]} tensors, "
+                             f"this optimiser has {len(self.params)}")
+        with torch.no_grad():
+            if not state:
+                self.step.zero_()
+                for m, v in zip(self.exp_avg, self.exp_avg_sq, strict=True):
+                    m.zero_()
+                    v.zero_()
+                return
+            entries = [state[k] for k in groups[0]["params"]]
+            self.step.copy_(torch.as_tensor(entries[0]["step"], dtype=torch.float32))
+            for m, v, st in zip(self.exp_avg, self.exp_avg_sq, entries, strict=True):
+                m.copy_(st["exp_avg"])
+                v.copy_(st["exp_avg_sq"])
+
+
+@torch.no_grad()
+def adam_step(opt: Adam, state: tuple[list[Tensor], list[Tensor], list[Tensor], Tensor],
+              grads: list[Tensor]) -> None:
+    """One step of ``torch.optim.Adam``'s single-tensor algorithm, in place.
+
+    m ← β₁m + (1 − β₁)g; v ← β₂v + (1 − β₂)g²;
+    θ ← θ − lr/(1 − β₁ᵗ) · m / (√v / √(1 − β₂ᵗ) + ε).
+    ``state`` is ``opt.tensors()``, passed in so that a compiled caller sees them as inputs.
+    The bias corrections are computed in float64, as Adam's Python floats are.
+    """
+    params, exp_avg, exp_avg_sq, step = state
+    b1, b2 = opt.beta1, opt.beta2
+    step.add_(1)
+    t64 = step.to(dtype=torch.float64)
+    # Indexing, not zip(..., strict=True): dynamo traced the latter wrongly (torch 2.13).
+    for i, p in enumerate(params):
+        g, m, v = grads[i], exp_avg[i], exp_avg_sq[i]
+        m.lerp_(g, 1.0 - b1)
+        v.mul_(b2).addcmul_(g, g, value=1.0 - b2)
+        step_size = (opt.lr / (1.0 - b1 ** t64)).to(p.dtype)
+        bc2_sqrt = (1.0 - b2 ** t64).sqrt().to(p.dtype)
+        p.sub_(step_size * (m / (v.sqrt() / bc2_sqrt).add_(opt.eps)))
+
+
+def detached(names: list[str], params: list[Tensor]) -> dict[str, Tensor]:
+    """``{name: parameter.detach()}``, the parameters :func:`torch.func.functional_call`
+    differentiates with respect to (``names`` from ``named_parameters()``, same order)."""
+    return {n: params[i].detach() for i, n in enumerate(names)}
+
+
+class Step:
+    """A learner's update ``fn``, compiled whole when ``compile`` is set, else run as is.
+
+    Args:
+        fn: the pure update (tensors and Python constants in, tensors out; mutates the
+            parameters and optimiser state in place).
+        name: for messages, e.g. ``"DDPG update"``.
+        compile: compile ``fn`` with ``torch.compile(fullgraph=True)``. If compiling
+            fails — on the first call or a later graph (Eg-ac's second at its cutoff,
+            another batch shape) — it warns once, naming the error, and runs ``fn``
+            uncompiled from then on. With ``fullgraph=True`` a graph that cannot be
+            captured fails before any of it runs, so no half-done update is left behind.
+
+    ``compile_seconds`` is the wall time of the first compiled call (tracing, compiling and
+    one step); ``compiled`` says whether the compiled graph is in use.
+    """
+
+    RECOMPILE_LIMIT = 64
+    """Graphs per code object before dynamo gives up (its default is 8). All learners of a
+    class share one code object and each batch shape, network shape and Eg-ac phase is a
+    graph of its own, so a notebook or test session comparing configurations needs more;
+    with ``fullgraph=True`` the limit would otherwise fail the compile (and fall back)."""
+
+    def __init__(self, fn: Callable[..., Any], name: str, compile: bool = True) -> None:
+        self._fn = fn
+        self.name = name
+        self.compiled = compile
+        self.compile_seconds: float | None = None
+        self._compiled: Callable[..., Any] | None = None
+        if compile:
+            dynamo = torch._dynamo.config
+            dynamo.recompile_limit = max(dynamo.recompile_limit, self.RECOMPILE_LIMIT)
+            # dynamic=False: one graph per batch shape. The code object is shared by every
+            # learner of a class, and a second batch size would otherwise turn on dynamic
+            # shapes, which dropout does not support (torch 2.13).
+            self._compiled = torch.compile(fn, fullgraph=True, dynamic=False,
+                                           options=dict(COMPILE_OPTIONS))
+
+    def __call__(self, *args: Any) -> Any:
+        if not self.compiled or self._compiled is None:
+            return self._fn(*args)
+        first = self.compile_seconds is None
+        t0 = time.perf_counter()
+        try:
+            # Every call is guarded, not only the first: a later call may compile a new
+            # graph and fail there.
+            out = self._compiled(*args)
+        except Exception as err:  # any compiler failure falls back to the plain update
+            self.compiled = False
+            log.warning("%s: torch.compile failed (%s: %s); running the update uncompiled "
+                        "instead (set algo.compile=false to skip compiling)",
+                        self.name, type(err).__name__, str(err).splitlines()[0][:300])
+            log.debug("%s: the compile error", self.name, exc_info=True)
+            return self._fn(*args)
+        if first:
+            self.compile_seconds = time.perf_counter() - t0
+        return out
+
+
+def mode(module: torch.nn.Module, train: bool) -> None:
+    """``module.train(train)`` only when it changes something (it walks every submodule)."""
+    if module.training != train:
+        module.train(train)
