@@ -11,6 +11,7 @@ rounding, through the uncompiled and the compiled update alike.
 from __future__ import annotations
 
 import importlib.util
+import io
 import sys
 from pathlib import Path
 from typing import Any
@@ -77,3 +78,24 @@ def test_a_short_training_run_matches_the_recorded_one(algo: str) -> None:
     # away from its eager one on this run.
     for k, v in ref["state"].items():
         torch.testing.assert_close(got["state"][k], v, rtol=0, atol=5e-3, msg=k)
+
+
+CHECKPOINTS = torch.load(HERE / "learners_ec05839.pt", weights_only=True)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_checkpoints_of_the_old_learners_load_and_continue(algo: str) -> None:
+    # Written with torch.optim.Adam state dicts (tests/reference/record_checkpoints.py).
+    old = CHECKPOINTS[algo]
+    learner = rec.make(algo)
+    learner.load_state_dict(torch.load(io.BytesIO(old["checkpoint"].numpy().tobytes()),
+                                       weights_only=True))
+    torch.manual_seed(7)
+    steps = rec.CASES[algo][3][3:]
+    for i, (s, expected) in enumerate(zip(steps, old["continued"], strict=True)):
+        got = learner.update(rec.batch(10 + i), s)
+        for k in expected:
+            close(got[k], expected[k], f"update {i}: {k}", 1e-5)
+    state = rec.learner_state(learner)
+    for k, v in old["final"].items():
+        close(state[k], v, k, 1e-5)
