@@ -32,7 +32,7 @@ from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 from egac.algos.ddpg import DDPG, DDPGConfig
 from egac.algos.egac import EgAC, EgACConfig
 from egac.algos.sac import SAC, SACConfig
-from egac.checks import ConfigError
+from egac.checks import ConfigError, check
 from egac.sim.config import DisturbanceConfig, EnvConfig, TargetConfig
 
 
@@ -78,16 +78,16 @@ class TrainConfig:
     """Show a tqdm bar with steps/s and the recent mean return."""
 
     def validate(self, prefix: str = "train") -> None:
-        _check(self.total_steps >= 1, f"{prefix}.total_steps",
-               f"must be >= 1, got {self.total_steps}")
-        _check(self.updates_per_step > 0, f"{prefix}.updates_per_step",
-               f"must be > 0, got {self.updates_per_step}")
-        _check(self.log_interval >= 1, f"{prefix}.log_interval",
-               f"must be >= 1, got {self.log_interval}")
-        _check(self.stats_window >= 1, f"{prefix}.stats_window",
-               f"must be >= 1, got {self.stats_window}")
-        _check(self.checkpoint_interval >= 0, f"{prefix}.checkpoint_interval",
-               f"must be >= 0 (0: only at the end), got {self.checkpoint_interval}")
+        check(self.total_steps >= 1, f"{prefix}.total_steps",
+              f"must be >= 1, got {self.total_steps}")
+        check(self.updates_per_step > 0, f"{prefix}.updates_per_step",
+              f"must be > 0, got {self.updates_per_step}")
+        check(self.log_interval >= 1, f"{prefix}.log_interval",
+              f"must be >= 1, got {self.log_interval}")
+        check(self.stats_window >= 1, f"{prefix}.stats_window",
+              f"must be >= 1, got {self.stats_window}")
+        check(self.checkpoint_interval >= 0, f"{prefix}.checkpoint_interval",
+              f"must be >= 0 (0: only at the end), got {self.checkpoint_interval}")
 
 
 @dataclass
@@ -110,11 +110,6 @@ class Config:
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     algo: Any = MISSING
     """Chosen on the command line with ``+algo=<name>``; see :data:`ALGOS`."""
-
-
-def _check(cond: bool, key: str, msg: str) -> None:
-    if not cond:
-        raise ConfigError(f"{key}: {msg}")
 
 
 def _algo_schema(name: str, cls: type) -> type:
@@ -158,12 +153,7 @@ def missing_algo_message() -> str:
 
 
 def _unknown_keys(node: DictConfig, schema: Any, prefix: str) -> list[str]:
-    """Dotted keys of ``node`` that the dataclass ``schema`` does not declare.
-
-    Hydra already refuses unknown keys in the YAML files and in ``key=value`` overrides;
-    ``+key=value`` slips into a typed node all the same, and ``OmegaConf.to_object``
-    would drop it silently.
-    """
+    """Dotted keys of ``node`` that the dataclass ``schema`` does not declare."""
     if not dataclasses.is_dataclass(schema):
         return []
     fields = {f.name: f for f in dataclasses.fields(schema)}
@@ -181,6 +171,21 @@ def _unknown_keys(node: DictConfig, schema: Any, prefix: str) -> list[str]:
     return bad
 
 
+def check_known_keys(node: DictConfig, schema: type) -> None:
+    """Raise :class:`ConfigError` naming the first key of ``node``, at any depth, that the
+    dataclass ``schema`` (the root of a composed config: :class:`Config`, or the
+    evaluation's) does not declare.
+
+    Hydra already refuses unknown keys in the YAML files and in ``key=value`` overrides;
+    ``+key=value`` slips into a typed node all the same, and ``OmegaConf.to_object``
+    would drop it silently.
+    """
+    unknown = _unknown_keys(node, schema, "")
+    if unknown:
+        raise ConfigError(f"{unknown[0]}: unknown key (not in the schema); "
+                          "check the spelling or drop the leading '+'")
+
+
 def validate(cfg: DictConfig | Config) -> Config:
     """Check a composed config and return it as typed dataclasses.
 
@@ -191,10 +196,7 @@ def validate(cfg: DictConfig | Config) -> Config:
         cfg = OmegaConf.structured(cfg)
     if "algo" not in cfg or OmegaConf.is_missing(cfg, "algo"):
         raise ConfigError(f"algo: {missing_algo_message()}")
-    unknown = _unknown_keys(cfg, Config, "")
-    if unknown:
-        raise ConfigError(f"{unknown[0]}: unknown key (not in the schema); "
-                          "check the spelling or drop the leading '+'")
+    check_known_keys(cfg, Config)
     missing = sorted(OmegaConf.missing_keys(cfg))
     if missing:
         raise ConfigError(f"{missing[0]}: missing mandatory value")
@@ -206,31 +208,26 @@ def validate(cfg: DictConfig | Config) -> Config:
     if not isinstance(obj.algo, spec.config):
         raise ConfigError(f"algo.name: {name!r} needs a {spec.config.__name__} config, this one "
                           f"is a {type(obj.algo).__name__} (wrong algo YAML?)")
-    try:
-        obj.train.validate("train")
-        obj.env.validate("env")
-        obj.target.validate("target")
-        obj.disturbance.validate("disturbance")
-        obj.algo.validate("algo")
-    except ConfigError:
-        raise
-    except ValueError as e:
-        raise ConfigError(str(e)) from e
+    obj.train.validate("train")
+    obj.env.validate("env")
+    obj.target.validate("target")
+    obj.disturbance.validate("disturbance")
+    obj.algo.validate("algo")
 
-    _check(0 <= obj.seed < 2**32, "seed", f"must be in [0, 2**32), got {obj.seed}")
-    _check(obj.threads >= 0, "threads", f"must be >= 0 (0: automatic), got {obj.threads}")
-    _check(_DEVICE_RE.fullmatch(obj.device) is not None, "device",
-           f"must be auto, cpu, cuda or cuda:<index>, got {obj.device!r}")
+    check(0 <= obj.seed < 2**32, "seed", f"must be in [0, 2**32), got {obj.seed}")
+    check(obj.threads >= 0, "threads", f"must be >= 0 (0: automatic), got {obj.threads}")
+    check(_DEVICE_RE.fullmatch(obj.device) is not None, "device",
+          f"must be auto, cpu, cuda or cuda:<index>, got {obj.device!r}")
     a = obj.algo
-    _check(a.batch_size <= a.buffer_size, "algo.batch_size",
-           f"must be <= algo.buffer_size ({a.buffer_size}), got {a.batch_size}")
-    _check(obj.env.num_envs <= a.buffer_size, "env.num_envs",
-           f"must be <= algo.buffer_size ({a.buffer_size}), got {obj.env.num_envs}")
-    _check(a.learning_starts <= a.buffer_size, "algo.learning_starts",
-           f"must be <= algo.buffer_size ({a.buffer_size}), got {a.learning_starts}")
-    _check(a.learning_starts < obj.train.total_steps, "algo.learning_starts",
-           f"must be < train.total_steps ({obj.train.total_steps}) or nothing is learned, "
-           f"got {a.learning_starts}")
+    check(a.batch_size <= a.buffer_size, "algo.batch_size",
+          f"must be <= algo.buffer_size ({a.buffer_size}), got {a.batch_size}")
+    check(obj.env.num_envs <= a.buffer_size, "env.num_envs",
+          f"must be <= algo.buffer_size ({a.buffer_size}), got {obj.env.num_envs}")
+    check(a.learning_starts <= a.buffer_size, "algo.learning_starts",
+          f"must be <= algo.buffer_size ({a.buffer_size}), got {a.learning_starts}")
+    check(a.learning_starts < obj.train.total_steps, "algo.learning_starts",
+          f"must be < train.total_steps ({obj.train.total_steps}) or nothing is learned, "
+          f"got {a.learning_starts}")
     return obj
 
 

@@ -65,11 +65,11 @@ from egac.checkpoint import (
     latest_checkpoint,
     load_checkpoint,
 )
+from egac.checks import ConfigError, check
 from egac.config import (
     ALGOS,
     Config,
-    ConfigError,
-    _unknown_keys,
+    check_known_keys,
     resolve_device,
     resolve_threads,
     validate,
@@ -150,11 +150,6 @@ class EvalConfig:
 ConfigStore.instance().store(name="evaluate_schema", node=EvalConfig)
 
 
-def _check(cond: bool, key: str, msg: str) -> None:
-    if not cond:
-        raise ConfigError(f"{key}: {msg}")
-
-
 def validate_eval(cfg: DictConfig) -> EvalConfig:
     """Check a composed ``evaluate`` config; :class:`ConfigError` names the key."""
     if OmegaConf.is_missing(cfg, "checkpoints"):
@@ -163,39 +158,33 @@ def validate_eval(cfg: DictConfig) -> EvalConfig:
                           "checkpoints=multirun/2025-01-01/12-00-00")
     # First: target.kind and disturbance.kind are interpolated from the chosen preset.
     kinds = list(cfg.experiments)
-    _check(cfg.experiment_kind in kinds, "experiment_kind",
-           f"must be one of {', '.join(kinds)}, got {cfg.experiment_kind!r}")
-    unknown = _unknown_keys(cfg, EvalConfig, "")
-    if unknown:
-        raise ConfigError(f"{unknown[0]}: unknown key (not in the schema); "
-                          "check the spelling or drop the leading '+'")
+    check(cfg.experiment_kind in kinds, "experiment_kind",
+          f"must be one of {', '.join(kinds)}, got {cfg.experiment_kind!r}")
+    check_known_keys(cfg, EvalConfig)
     try:
         obj: EvalConfig = OmegaConf.to_object(cfg)  # type: ignore[assignment]
     except OmegaConfBaseException as e:
         raise ConfigError(f"{getattr(e, 'full_key', '') or 'config'}: {e}") from None
-    try:
-        obj.target.validate("target")
-        obj.disturbance.validate("disturbance")
-    except ValueError as e:
-        raise ConfigError(str(e)) from e
+    obj.target.validate("target")
+    obj.disturbance.validate("disturbance")
     ckpts = obj.checkpoints
     if isinstance(ckpts, str):
         obj.checkpoints = ckpts = [ckpts]
-    _check(isinstance(ckpts, list) and len(ckpts) > 0
-           and all(isinstance(p, str) and p for p in ckpts), "checkpoints",
-           f"must be a path or a non-empty list of paths, got {ckpts!r}")
-    _check(obj.steps is None or obj.seconds is None, "steps",
-           "give steps or seconds, not both")
-    _check(obj.steps is None or obj.steps >= 1, "steps", f"must be >= 1, got {obj.steps}")
-    _check(obj.seconds is None or obj.seconds > 0, "seconds",
-           f"must be > 0, got {obj.seconds}")
-    _check(0 < obj.steady_state_fraction <= 1, "steady_state_fraction",
-           f"must be in (0, 1], got {obj.steady_state_fraction}")
-    _check(0 <= obj.seed < 2**32, "seed", f"must be in [0, 2**32), got {obj.seed}")
-    _check(obj.warmup_acts >= 0, "warmup_acts", f"must be >= 0, got {obj.warmup_acts}")
-    _check(obj.threads >= 0, "threads", f"must be >= 0, got {obj.threads}")
-    _check(obj.labels is None or len(set(obj.labels)) == len(obj.labels), "labels",
-           f"must be distinct, got {obj.labels}")
+    check(isinstance(ckpts, list) and len(ckpts) > 0
+          and all(isinstance(p, str) and p for p in ckpts), "checkpoints",
+          f"must be a path or a non-empty list of paths, got {ckpts!r}")
+    check(obj.steps is None or obj.seconds is None, "steps",
+          "give steps or seconds, not both")
+    check(obj.steps is None or obj.steps >= 1, "steps", f"must be >= 1, got {obj.steps}")
+    check(obj.seconds is None or obj.seconds > 0, "seconds",
+          f"must be > 0, got {obj.seconds}")
+    check(0 < obj.steady_state_fraction <= 1, "steady_state_fraction",
+          f"must be in (0, 1], got {obj.steady_state_fraction}")
+    check(0 <= obj.seed < 2**32, "seed", f"must be in [0, 2**32), got {obj.seed}")
+    check(obj.warmup_acts >= 0, "warmup_acts", f"must be >= 0, got {obj.warmup_acts}")
+    check(obj.threads >= 0, "threads", f"must be >= 0, got {obj.threads}")
+    check(obj.labels is None or len(set(obj.labels)) == len(obj.labels), "labels",
+          f"must be distinct, got {obj.labels}")
     resolve_device(obj.device)  # raises ConfigError naming `device`
     return obj
 

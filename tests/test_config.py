@@ -16,11 +16,13 @@ from egac.config import (
     ALGOS,
     Config,
     ConfigError,
+    TrainConfig,
     algo_choices,
     resolve_device,
     resolve_threads,
     validate,
 )
+from egac.sim.config import DisturbanceConfig, DynamicsConfig, EnvConfig, TargetConfig
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -152,6 +154,20 @@ def test_out_of_range_value_fails_naming_the_key(overrides: list[str], key: str)
 def test_out_of_range_checks_cover_every_algo(name: str) -> None:
     with pytest.raises(ConfigError, match=r"^algo\.gamma: "):
         validate(make("algo.gamma=2", algo=name))
+
+
+@pytest.mark.parametrize(("part", "message"), [
+    (TrainConfig(total_steps=0), r"^train\.total_steps: must be >= 1, got 0$"),
+    (EnvConfig(substeps=0), r"^env\.substeps: must be >= 1$"),
+    (EnvConfig(dynamics=DynamicsConfig(m2=0.0)), r"^env\.dynamics\.m2: must be > 0, got 0\.0$"),
+    (TargetConfig(kind="wobble"), r"^target\.kind: must be one of "),
+    (DisturbanceConfig(kind="storm"), r"^disturbance\.kind: must be 'none' or 'base_sway'"),
+])
+def test_each_config_part_raises_config_error_itself(part: object, message: str) -> None:
+    """Built without Hydra (a script, a test), a part's ``validate`` raises the same
+    ConfigError the CLI reports, not a bare ValueError that validate() re-wraps."""
+    with pytest.raises(ConfigError, match=message):
+        part.validate()  # type: ignore[attr-defined]
 
 
 def test_resolve_device_cpu_and_auto(monkeypatch: pytest.MonkeyPatch) -> None:

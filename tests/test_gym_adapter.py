@@ -15,7 +15,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 import egac
 from egac.sim.config import EnvConfig
 from egac.sim.env import ARAEnv
-from egac.sim.gym_adapter import ARAGymEnv, ARAVectorEnv, _to_host, resolve_device
+from egac.sim.gym_adapter import ARAGymEnv, ARAVectorEnv, resolve_device, to_host
 
 ENV_ID = "egac/ARA-v0"
 # Short episodes so that tests cross episode ends quickly.
@@ -250,7 +250,7 @@ def test_sync_vector_env_of_single_envs_and_native_vector_env_both_run():
 def test_packed_host_transfer_equals_per_field_transfer():
     out = ARAEnv(EnvConfig(num_envs=3)).step(torch.full((3, 3), 0.05))
     fields = (out.obs, out.reward, out.terminated, out.success)
-    for x, y in zip(_to_host(*fields, pack=False), _to_host(*fields, pack=True), strict=True):
+    for x, y in zip(to_host(*fields, pack=False), to_host(*fields, pack=True), strict=True):
         assert x.shape == y.shape and x.dtype == y.dtype
         np.testing.assert_array_equal(x, y)
 

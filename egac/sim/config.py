@@ -3,17 +3,14 @@
 These are the schema under the Hydra groups ``env``, ``target`` and ``disturbance``
 (registered in :mod:`egac.config`); they are plain dataclasses, so the simulator can be
 built without Hydra too. Every field carries a one-line docstring; ``validate()`` raises a
-``ValueError`` naming the key for an out-of-range value.
+:class:`egac.checks.ConfigError` (a ``ValueError``) naming the key for an out-of-range value.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-
-def _check(cond: bool, key: str, msg: str) -> None:
-    if not cond:
-        raise ValueError(f"{key}: {msg}")
+from egac.checks import check
 
 
 @dataclass
@@ -37,9 +34,9 @@ class DynamicsConfig:
 
     def validate(self, prefix: str = "env.dynamics") -> None:
         for k in ("m2", "m3", "r2", "r3", "i1"):
-            _check(getattr(self, k) > 0, f"{prefix}.{k}", f"must be > 0, got {getattr(self, k)}")
-        _check(self.gravity >= 0, f"{prefix}.gravity", f"must be >= 0, got {self.gravity}")
-        _check(self.damping >= 0, f"{prefix}.damping", f"must be >= 0, got {self.damping}")
+            check(getattr(self, k) > 0, f"{prefix}.{k}", f"must be > 0, got {getattr(self, k)}")
+        check(self.gravity >= 0, f"{prefix}.gravity", f"must be >= 0, got {self.gravity}")
+        check(self.damping >= 0, f"{prefix}.damping", f"must be >= 0, got {self.damping}")
 
 
 @dataclass
@@ -54,9 +51,9 @@ class ServoConfig:
     """Torque limits of joints 1-3 [N m]; joint 2 needs about 1.1 N m to hold the arm out."""
 
     def validate(self, prefix: str = "env.servo") -> None:
-        _check(self.omega > 0, f"{prefix}.omega", f"must be > 0, got {self.omega}")
-        _check(self.zeta > 0, f"{prefix}.zeta", f"must be > 0, got {self.zeta}")
-        _check(
+        check(self.omega > 0, f"{prefix}.omega", f"must be > 0, got {self.omega}")
+        check(self.zeta > 0, f"{prefix}.zeta", f"must be > 0, got {self.zeta}")
+        check(
             len(self.torque_limit) == 3 and all(t > 0 for t in self.torque_limit),
             f"{prefix}.torque_limit",
             f"must be 3 positive numbers, got {list(self.torque_limit)}",
@@ -91,17 +88,17 @@ class TargetConfig:
 
     def validate(self, prefix: str = "target") -> None:
         kinds = ("drift", "spiral", "planar_arc", "static")
-        _check(self.kind in kinds, f"{prefix}.kind", f"must be one of {kinds}, got {self.kind!r}")
-        _check(self.speed >= 0, f"{prefix}.speed", f"must be >= 0, got {self.speed}")
+        check(self.kind in kinds, f"{prefix}.kind", f"must be one of {kinds}, got {self.kind!r}")
+        check(self.speed >= 0, f"{prefix}.speed", f"must be >= 0, got {self.speed}")
         lo, hi = self.radius_range
-        _check(0.05 < lo <= hi < 0.35, f"{prefix}.radius_range",
-               f"must satisfy 0.05 < lo <= hi < 0.35 (reachable shell), got {[lo, hi]}")
-        _check(self.azimuth_range[0] <= self.azimuth_range[1], f"{prefix}.azimuth_range",
-               "must be [lo, hi] with lo <= hi")
-        _check(-90 <= self.elevation_range[0] <= self.elevation_range[1] <= 90,
-               f"{prefix}.elevation_range", "must be [lo, hi] within [-90, 90]")
-        _check(len(self.center) == 3, f"{prefix}.center", "must have 3 entries")
-        _check(self.path_radius >= 0, f"{prefix}.path_radius", "must be >= 0")
+        check(0.05 < lo <= hi < 0.35, f"{prefix}.radius_range",
+              f"must satisfy 0.05 < lo <= hi < 0.35 (reachable shell), got {[lo, hi]}")
+        check(self.azimuth_range[0] <= self.azimuth_range[1], f"{prefix}.azimuth_range",
+              "must be [lo, hi] with lo <= hi")
+        check(-90 <= self.elevation_range[0] <= self.elevation_range[1] <= 90,
+              f"{prefix}.elevation_range", "must be [lo, hi] within [-90, 90]")
+        check(len(self.center) == 3, f"{prefix}.center", "must have 3 entries")
+        check(self.path_radius >= 0, f"{prefix}.path_radius", "must be >= 0")
 
 
 @dataclass
@@ -116,12 +113,12 @@ class DisturbanceConfig:
     """base_sway: the two sway frequencies [Hz]; phases are random per env."""
 
     def validate(self, prefix: str = "disturbance") -> None:
-        _check(self.kind in ("none", "base_sway"), f"{prefix}.kind",
-               f"must be 'none' or 'base_sway', got {self.kind!r}")
-        _check(len(self.amplitude) == 3 and all(a >= 0 for a in self.amplitude),
-               f"{prefix}.amplitude", "must be 3 numbers >= 0")
-        _check(len(self.frequency) >= 1 and all(f > 0 for f in self.frequency),
-               f"{prefix}.frequency", "must be one or more numbers > 0")
+        check(self.kind in ("none", "base_sway"), f"{prefix}.kind",
+              f"must be 'none' or 'base_sway', got {self.kind!r}")
+        check(len(self.amplitude) == 3 and all(a >= 0 for a in self.amplitude),
+              f"{prefix}.amplitude", "must be 3 numbers >= 0")
+        check(len(self.frequency) >= 1 and all(f > 0 for f in self.frequency),
+              f"{prefix}.frequency", "must be one or more numbers > 0")
 
 
 @dataclass
@@ -152,17 +149,17 @@ class EnvConfig:
     servo: ServoConfig = field(default_factory=ServoConfig)
 
     def validate(self, prefix: str = "env") -> None:
-        _check(self.num_envs >= 1, f"{prefix}.num_envs", f"must be >= 1, got {self.num_envs}")
+        check(self.num_envs >= 1, f"{prefix}.num_envs", f"must be >= 1, got {self.num_envs}")
         modes = ("delta_position", "acceleration")
-        _check(self.action_mode in modes, f"{prefix}.action_mode",
-               f"must be one of {modes}, got {self.action_mode!r}")
-        _check(self.action_bound > 0, f"{prefix}.action_bound", "must be > 0")
-        _check(self.control_dt > 0, f"{prefix}.control_dt", "must be > 0")
-        _check(self.substeps >= 1, f"{prefix}.substeps", "must be >= 1")
+        check(self.action_mode in modes, f"{prefix}.action_mode",
+              f"must be one of {modes}, got {self.action_mode!r}")
+        check(self.action_bound > 0, f"{prefix}.action_bound", "must be > 0")
+        check(self.control_dt > 0, f"{prefix}.control_dt", "must be > 0")
+        check(self.substeps >= 1, f"{prefix}.substeps", "must be >= 1")
         integrators = ("semi_implicit_euler", "rk4")
-        _check(self.integrator in integrators, f"{prefix}.integrator",
-               f"must be one of {integrators}, got {self.integrator!r}")
-        _check(self.success_threshold > 0, f"{prefix}.success_threshold", "must be > 0")
-        _check(self.max_episode_steps >= 1, f"{prefix}.max_episode_steps", "must be >= 1")
+        check(self.integrator in integrators, f"{prefix}.integrator",
+              f"must be one of {integrators}, got {self.integrator!r}")
+        check(self.success_threshold > 0, f"{prefix}.success_threshold", "must be > 0")
+        check(self.max_episode_steps >= 1, f"{prefix}.max_episode_steps", "must be >= 1")
         self.dynamics.validate(f"{prefix}.dynamics")
         self.servo.validate(f"{prefix}.servo")

@@ -106,7 +106,7 @@ def _spaces(sim: ARAEnv) -> tuple[spaces.Box, spaces.Box]:
     return obs, act
 
 
-def _to_host(*tensors: Tensor, pack: bool | None = None) -> list[np.ndarray]:
+def to_host(*tensors: Tensor, pack: bool | None = None) -> list[np.ndarray]:
     """numpy arrays of float and bool ``(n, k)`` / ``(n,)`` step outputs with one
     device-to-host transfer.
 
@@ -204,7 +204,7 @@ class ARAGymEnv(gym.Env[np.ndarray, np.ndarray]):
         if a.shape != (ACT_DIM,):
             raise ValueError(f"action: expected shape ({ACT_DIM},), got {a.shape}")
         out = self.sim.step(torch.from_numpy(a).reshape(1, ACT_DIM).to(self.sim.device))
-        obs, final_obs, reward, error, term, trunc, success = _to_host(
+        obs, final_obs, reward, error, term, trunc, success = to_host(
             out.obs, out.final_obs, out.reward, out.error, out.terminated, out.truncated,
             out.success,
         )
@@ -290,7 +290,7 @@ class ARAVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             raise ValueError(f"actions: expected shape ({self.num_envs}, {ACT_DIM}) "
                              f"(num_envs, 3), got {a.shape}")
         out = self.sim.step(torch.from_numpy(a).to(self.sim.device))
-        obs, final_obs, reward, error, term, trunc, success = _to_host(
+        obs, final_obs, reward, error, term, trunc, success = to_host(
             out.obs, out.final_obs, out.reward, out.error, out.terminated, out.truncated,
             out.success,
         )
