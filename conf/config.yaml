@@ -2,6 +2,14 @@
 # (`config_schema`): a wrong type, an unknown key or an out-of-range value stops the run
 # before training, naming the key.
 #
+# Every key's default lives in the dataclasses only (egac/config.py `Config`,
+# `TrainConfig`; egac/sim/config.py), so this file holds no values: it picks the groups
+# and sets Hydra's own run settings. `--help` and `--cfg job` print every key with its
+# default; tests/test_config.py checks that the composed defaults are the dataclasses'.
+# A group option sets only what makes it that option: target/<kind>.yaml and
+# disturbance/<kind>.yaml set `kind`, even where it equals the schema default, so that
+# `target=drift` means drift whatever `TargetConfig.kind` defaults to.
+#
 # `algo` is on purpose not in this defaults list: choose it with +algo=<name>
 # (ddpg, sac, egac); a run without one stops with the list of choices.
 defaults:
@@ -11,20 +19,6 @@ defaults:
   - disturbance: none
   - override hydra/help: egac
   - _self_
-
-seed: 0
-device: auto        # auto | cpu | cuda | cuda:<index>
-threads: 1          # torch intra-op threads (small nets); 0: $OMP_NUM_THREADS, else all cores
-resume: null        # a checkpoint file, or a run dir / its checkpoints/ (latest step)
-
-train:
-  total_steps: 20000      # N, setting 3
-  updates_per_step: 1.0   # UTD ratio; warm-up is algo.learning_starts
-  log_interval: 200
-  stats_window: 100
-  checkpoint_interval: 5000
-  save_buffer: false      # true for an exact resume (the buffer is most of the state)
-  progress_bar: true
 
 hydra:
   job_logging:

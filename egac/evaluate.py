@@ -123,14 +123,19 @@ class EvalConfig:
     experiment_kind: str = "exp1"
     """exp1 (spiral, base sway) or exp2 (planar arc, stationary base): a key of
     ``experiments``. ``target.*`` / ``disturbance.*`` override any part of it."""
-    experiments: dict[str, ExperimentPreset] = field(default_factory=dict)
-    """The presets ``experiment_kind`` chooses from (conf/evaluate.yaml)."""
+    experiments: dict[str, ExperimentPreset] = field(default_factory=lambda: {
+        "exp1": ExperimentPreset(target="spiral", disturbance="base_sway"),  # Fig. 12-15
+        "exp2": ExperimentPreset(target="planar_arc", disturbance="none"),  # Fig. 16-19
+    })
+    """The presets ``experiment_kind`` chooses from; conf/evaluate.yaml sets ``target.kind``
+    and ``disturbance.kind`` from the chosen one."""
     target: TargetConfig = field(default_factory=TargetConfig)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     steps: int | None = None
     """Control steps to track; null: ``seconds``, else the whole trajectory."""
     seconds: float | None = None
-    """Seconds to track (rounded to control steps); null: ``steps``, else the trajectory."""
+    """Seconds to track (rounded to control steps); null: ``steps``, else the trajectory
+    (three spiral turns, 37.7 s; one arc sweep there and back, 19.7 s)."""
     seed: int = 0
     """Evaluation env seed: the arm's start and the sway phases (same for every checkpoint)."""
     steady_state_fraction: float = 0.5

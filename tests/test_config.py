@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from collections.abc import Iterator
+from importlib import resources
+from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
+import yaml
 from hydra import compose, initialize_config_module
 from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig, OmegaConf
@@ -56,13 +61,60 @@ def test_every_algo_composes_into_its_schema(name: str) -> None:
     assert isinstance(typed.algo, ALGOS[name].config)
 
 
-def test_config_yaml_values_are_the_schema_defaults() -> None:
-    """config.yaml spells the defaults out for readers; it must not drift from the schema."""
-    cfg = OmegaConf.to_container(make(algo=None))
-    schema = OmegaConf.to_container(OmegaConf.structured(Config))
-    cfg.pop("algo")
-    schema.pop("algo")
-    assert cfg == schema
+@pytest.mark.parametrize("name", sorted(ALGOS))
+def test_composed_defaults_are_the_dataclass_defaults(name: str) -> None:
+    composed = OmegaConf.to_container(make(algo=name))
+    expected = OmegaConf.to_container(OmegaConf.structured(Config(algo=ALGOS[name].config())))
+    expected["algo"]["name"] = name  # type: ignore[index]
+    assert composed == expected
+
+
+def test_a_changed_dataclass_default_shows_through(monkeypatch: pytest.MonkeyPatch) -> None:
+    """No YAML value shadows a default, so editing the dataclass is the whole change."""
+    fields = {f.name: f for f in dataclasses.fields(Config)}
+    monkeypatch.setattr(fields["seed"], "default", 7)
+    monkeypatch.setattr(fields["train"], "default_factory", lambda: TrainConfig(total_steps=123))
+    config_mod.register_configs()
+    try:
+        cfg = make()
+        assert (cfg.seed, cfg.train.total_steps) == (7, 123)
+    finally:
+        monkeypatch.undo()
+        config_mod.register_configs()
+    assert make().seed == 0
+
+
+ON_PURPOSE = {
+    "algo": {"name"},  # the learner the option names, the key into ALGOS
+    "target": {"kind"},  # the kind the option names, whatever TargetConfig's default is
+    "disturbance": {"kind"},
+    "evaluate.yaml": {"target.kind", "disturbance.kind"},  # follow experiment_kind
+}
+"""The values a YAML file under conf/ may set; every other value is a dataclass default.
+experiment/ (presets that override on purpose) and hydra/ (Hydra's own settings) aside."""
+
+
+def _leaf_keys(node: dict[str, Any], prefix: str = "") -> set[str]:
+    keys = set()
+    for k, v in node.items():
+        dotted = f"{prefix}{k}"
+        keys |= _leaf_keys(v, f"{dotted}.") if isinstance(v, dict) else {dotted}
+    return keys
+
+
+def test_yaml_sets_only_what_it_selects_or_overrides_on_purpose() -> None:
+    conf = resources.files("egac.conf")
+    files = [f for f in conf.iterdir() if f.name.endswith(".yaml")]
+    files += [f for d in conf.iterdir() if d.is_dir() and d.name not in ("experiment", "hydra")
+              for f in d.iterdir() if f.name.endswith(".yaml")]
+    assert len(files) >= 10
+    for f in files:
+        tree = yaml.safe_load(f.read_text()) or {}
+        tree.pop("defaults", None)
+        tree.pop("hydra", None)
+        parent = Path(str(f)).parent.name
+        group = parent if parent in ON_PURPOSE else f.name
+        assert _leaf_keys(tree) <= ON_PURPOSE.get(group, set()), f"{parent}/{f.name}"
 
 
 def test_paper_defaults() -> None:

@@ -15,6 +15,7 @@ import pandas as pd
 import pytest
 import torch
 from hydra import compose, initialize_config_module
+from omegaconf import OmegaConf
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from egac.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint, save_checkpoint
@@ -22,6 +23,7 @@ from egac.config import ConfigError
 from egac.evaluate import (
     SUMMARY_COLUMNS,
     TRAJECTORY_COLUMNS,
+    EvalConfig,
     evaluate,
     load_policy,
     make_labels,
@@ -31,7 +33,7 @@ from egac.evaluate import (
     trajectory_seconds,
     validate_eval,
 )
-from egac.sim.config import TargetConfig
+from egac.sim.config import DisturbanceConfig, TargetConfig
 from egac.sim.targets import Target
 
 TIMING = ["act_time_us", "env_step_time_us"]
@@ -191,6 +193,16 @@ def test_default_duration_is_the_whole_trajectory(hydra_compose) -> None:
     at = [path.position(params, torch.tensor([s])) for s in (0.0, period / 4, period)]
     torch.testing.assert_close(at[2], at[0], atol=1e-6, rtol=0)  # back where it started
     assert float((at[1] - at[0]).norm()) > 0.05  # after sweeping out to one end
+
+
+def test_composed_defaults_are_the_eval_config_defaults(hydra_compose) -> None:
+    """The evaluation YAML restates no default: exp1's target and disturbance aside, the
+    composed config is ``EvalConfig``'s."""
+    composed = OmegaConf.to_container(compose("evaluate", overrides=["checkpoints=x"]),
+                                      resolve=True)
+    expected = EvalConfig(checkpoints="x", target=TargetConfig(kind="spiral"),
+                          disturbance=DisturbanceConfig(kind="base_sway"))
+    assert composed == OmegaConf.to_container(OmegaConf.structured(expected))
 
 
 def test_the_same_seed_gives_the_same_rollout(sweep: Path) -> None:

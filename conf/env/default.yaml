@@ -1,4 +1,5 @@
-# The ARA tracking MDP. Every key and its default lives in the schema,
-# egac/sim/config.py `EnvConfig` (one source of truth); `--cfg job` prints them all.
-# Override on the command line, e.g. env.num_envs=8 env.action_mode=acceleration.
-num_envs: 1   # the paper steps one env
+# The ARA tracking MDP as the schema defines it: every key and its default lives in
+# egac/sim/config.py `EnvConfig` (one source of truth), so this option sets nothing; it
+# is the `env` group's one choice, the place a named arm or MDP variant would go beside.
+# `--cfg job` prints the keys; override on the command line, e.g. env.num_envs=8
+# env.action_mode=acceleration.
