@@ -75,7 +75,8 @@ from egac.config import (
     validate,
 )
 from egac.sim.config import DisturbanceConfig, TargetConfig
-from egac.sim.env import ACT_DIM, OBS_DIM, ARAEnv
+from egac.sim.env import ACT_DIM, ARAEnv
+from egac.sim.obs import OBS_DIM, arm_position, arm_velocity, target_position
 from egac.sim.targets import SPIRAL_TURNS
 
 log = logging.getLogger("egac.evaluate")
@@ -385,11 +386,11 @@ def track(learner: Learner, env: ARAEnv, steps: int, global_step: int = 0,
         obs = out.final_obs
         states.append(obs)
         actions.append(action)
-    s = torch.cat(states).double().cpu().numpy()  # (steps + 1, 9)
+    s = torch.cat(states).double().cpu()  # (steps + 1, 9)
     a = torch.cat(actions).double().cpu().numpy() if actions else np.empty((0, 3))
     nan3 = np.full((1, 3), np.nan)
     dt = env.control_dt
-    p_a, v_a, p_t = s[:, 0:3], s[:, 3:6], s[:, 6:9]
+    p_a, v_a, p_t = (part(s).numpy() for part in (arm_position, arm_velocity, target_position))
     v_t = (np.gradient(p_t, dt, axis=0) if len(p_t) > 1 else np.zeros_like(p_t))
     table = {
         "step": np.arange(steps + 1),

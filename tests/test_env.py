@@ -5,8 +5,10 @@ import math
 import pytest
 import torch
 
+from egac.sim import kinematics as kin
 from egac.sim.config import DisturbanceConfig, EnvConfig, TargetConfig
 from egac.sim.env import ARAEnv
+from egac.sim.obs import OBS_DIM, arm_position, arm_velocity, target_position, tracking_error
 
 
 def make(n=4, seed=0, **kw) -> ARAEnv:
@@ -16,7 +18,7 @@ def make(n=4, seed=0, **kw) -> ARAEnv:
 
 
 def toward_target(obs: torch.Tensor, gain: float = 0.5) -> torch.Tensor:
-    return (gain * (obs[:, 6:9] - obs[:, 0:3])).clamp(-0.05, 0.05)
+    return (gain * tracking_error(obs)).clamp(-0.05, 0.05)
 
 
 def rollout(env: ARAEnv, steps: int, seed: int = 0):
@@ -35,11 +37,26 @@ def test_observation_layout_and_reward_eq35():
     env = make()
     obs = env.reset()
     assert obs.shape == (4, 9) and obs.dtype == torch.float32
-    assert torch.equal(obs[:, 3:6], torch.zeros(4, 3))  # episodes start at rest
+    assert torch.equal(arm_velocity(obs), torch.zeros(4, 3))  # episodes start at rest
     out = env.step(torch.zeros(4, 3))
-    err = (out.final_obs[:, 6:9] - out.final_obs[:, 0:3]).norm(dim=-1)
+    err = tracking_error(out.final_obs).norm(dim=-1)
     torch.testing.assert_close(out.reward, -err)
     torch.testing.assert_close(out.error, err)
+
+
+def test_observation_follows_the_named_layout():
+    """Both writers of an observation (observe, and the step's SoA copy) lay out
+    egac.sim.obs: p_a and ṗ_a from the arm's kinematics, p_t from the target."""
+    env = make(terminate_on_success=False)  # no reset after the step
+    env.reset()
+    out = env.step(torch.full((4, 3), 0.02))
+    for obs in (env.observe(), out.final_obs):
+        assert obs.shape == (4, OBS_DIM)
+        p_a, v_a = kin.ee_state(env.q, env.qd)
+        torch.testing.assert_close(arm_position(obs), p_a, atol=0, rtol=0)
+        torch.testing.assert_close(arm_velocity(obs), v_a, atol=0, rtol=0)
+        p_t = env.target.position(env.target_params, env.t)
+        torch.testing.assert_close(target_position(obs), p_t, atol=0, rtol=0)
 
 
 def test_same_seed_is_bit_identical_and_seeds_differ():
@@ -70,7 +87,7 @@ def test_success_terminates_and_resets_in_the_same_step():
         assert torch.equal(out.terminated, out.success)
         # Done envs start afresh: at rest, step counter zero; the final obs is kept aside.
         assert torch.equal(out.obs[~done], out.final_obs[~done])
-        assert (out.obs[done][:, 3:6] == 0).all()
+        assert (arm_velocity(out.obs[done]) == 0).all()
         assert (env.steps[done] == 0).all()
         assert (out.error[out.terminated] <= 0.05).all()
         assert (out.episode_length[done] >= 1).all()
@@ -149,10 +166,10 @@ def test_commands_outside_the_workspace_stay_finite():
     obs = env.reset()
     for _ in range(100):
         # Always push outward and up: the arm stretches to the shell and stays there.
-        out = env.step(0.05 * torch.sign(obs[:, 0:3]) + torch.tensor([0.0, 0.0, 0.05]))
+        out = env.step(0.05 * torch.sign(arm_position(obs)) + torch.tensor([0.0, 0.0, 0.05]))
         obs = out.obs
         assert torch.isfinite(obs).all()
-        assert (obs[:, :3].norm(dim=-1) <= 0.35 + 1e-5).all()
+        assert (arm_position(obs).norm(dim=-1) <= 0.35 + 1e-5).all()
 
 
 def test_state_dict_resumes_exactly():
@@ -181,9 +198,9 @@ def test_state_dict_of_another_batch_size_is_refused():
 def test_targets_stay_reachable_and_move_at_their_speed(kind):
     cfg = TargetConfig(kind=kind)
     env = make(n=32, target=cfg, max_episode_steps=256, terminate_on_success=False)
-    pts = [env.reset()[:, 6:9]]
+    pts = [target_position(env.reset())]
     for _ in range(255):
-        pts.append(env.step(torch.zeros(32, 3)).obs[:, 6:9])
+        pts.append(target_position(env.step(torch.zeros(32, 3)).obs))
     p = torch.stack(pts)  # (T, n, 3)
     r = p.norm(dim=-1)
     assert (r > 0.05).all() and (r < 0.35).all()
@@ -197,18 +214,18 @@ def test_targets_stay_reachable_and_move_at_their_speed(kind):
 
 def test_experiment_targets_follow_their_paths():
     env = make(n=1, target=TargetConfig(kind="spiral"), terminate_on_success=False)
-    pts = [env.reset()[:, 6:9]]
+    pts = [target_position(env.reset())]
     for _ in range(255):
-        pts.append(env.step(torch.zeros(1, 3)).obs[:, 6:9])
+        pts.append(target_position(env.step(torch.zeros(1, 3)).obs))
     p = torch.cat(pts)
     c = torch.tensor([0.20, 0.0, 0.0])
     torch.testing.assert_close((p[:, :2] - c[:2]).norm(dim=-1), torch.full((256,), 0.06),
                                atol=1e-5, rtol=0)
     assert p[:, 2].max() - p[:, 2].min() > 0.05  # it rises: a spatial spiral
     env = make(n=1, target=TargetConfig(kind="planar_arc"), terminate_on_success=False)
-    pts = [env.reset()[:, 6:9]]
+    pts = [target_position(env.reset())]
     for _ in range(255):
-        pts.append(env.step(torch.zeros(1, 3)).obs[:, 6:9])
+        pts.append(target_position(env.step(torch.zeros(1, 3)).obs))
     p = torch.cat(pts)
     assert torch.equal(p[:, 2], torch.zeros(256))  # planar
 
@@ -223,10 +240,10 @@ def test_base_sway_moves_the_target_and_shakes_the_arm():
     tc, tw, vc, vw = [], [], [], []
     for _ in range(60):
         oc, ow = calm.step(zero).obs, windy.step(zero).obs
-        tc.append(oc[:, 6:9])
-        tw.append(ow[:, 6:9])
-        vc.append(oc[:, 3:6].abs().max())
-        vw.append(ow[:, 3:6].abs().max())
+        tc.append(target_position(oc))
+        tw.append(target_position(ow))
+        vc.append(arm_velocity(oc).abs().max())
+        vw.append(arm_velocity(ow).abs().max())
     tc, tw = torch.stack(tc), torch.stack(tw)
     # Body-frame target: fixed without wind, moving by about the sway amplitude with it.
     assert torch.equal(tc, tc[:1].expand_as(tc))

@@ -19,6 +19,7 @@ from egac.algos.guide import (
 from egac.buffer import Batch
 from egac.sim.config import EnvConfig, TargetConfig
 from egac.sim.env import ARAEnv
+from egac.sim.obs import TARGET_POS, arm_position, target_position, tracking_error
 
 SMALL = {"actor_hidden": [32, 32, 32], "critic_state_hidden": [32, 32],
          "critic_action_hidden": [32, 32], "critic_joint_hidden": [32], "learning_starts": 64,
@@ -37,21 +38,21 @@ def test_encourager_alone_reaches_a_static_target():
     obs = env.reset()
     for _ in range(40):
         obs = env.step(enc(obs)).obs
-    err = (obs[:, 6:9] - obs[:, 0:3]).norm(dim=-1)
+    err = tracking_error(obs).norm(dim=-1)
     assert (err < 0.05).all(), err.max()
 
 
 def test_encourager_is_eq12_with_difference_of_errors():
     enc = Encourager(EncouragerConfig(theta_e=[0.5, 0.05]), 0.05)
     o1 = torch.zeros(2, 9)
-    o1[:, 6:9] = torch.tensor([[0.02, 0.0, 0.0], [0.3, 0.0, -0.01]])
+    o1[:, TARGET_POS] = torch.tensor([[0.02, 0.0, 0.0], [0.3, 0.0, -0.01]])
     a1 = enc(o1)  # first step: ė = 0
-    torch.testing.assert_close(a1, (0.5 * o1[:, 6:9]).clamp(-0.05, 0.05))
+    torch.testing.assert_close(a1, (0.5 * tracking_error(o1)).clamp(-0.05, 0.05))
     o2 = o1.clone()
-    o2[:, 6] -= 0.01
+    target_position(o2)[:, 0] -= 0.01
     a2 = enc(o2)
-    e2 = o2[:, 6:9]
-    torch.testing.assert_close(a2, (0.5 * e2 + 0.05 * (e2 - o1[:, 6:9])).clamp(-0.05, 0.05))
+    e2, e1 = tracking_error(o2), tracking_error(o1)
+    torch.testing.assert_close(a2, (0.5 * e2 + 0.05 * (e2 - e1)).clamp(-0.05, 0.05))
     enc.reset(torch.tensor([True, False]))
     a3 = enc(o2)  # env 0 starts afresh (ė = 0); env 1 carries e(k−1) = e2 → ė = 0 too
     torch.testing.assert_close(a3, (0.5 * e2).clamp(-0.05, 0.05))
@@ -59,7 +60,7 @@ def test_encourager_is_eq12_with_difference_of_errors():
 
 def test_eta_one_executes_the_encouragers_action():
     obs = _obs()
-    p_a = obs[:, :3]
+    p_a = arm_position(obs)
     g = torch.Generator().manual_seed(0)
     a_mu = (torch.rand(64, 3, generator=g) * 2 - 1) * 0.05
     a_e = (torch.rand(64, 3, generator=g) * 2 - 1) * 0.05
@@ -71,7 +72,7 @@ def test_eta_one_executes_the_encouragers_action():
 
 def test_partial_eta_blends_in_joint_space_not_cartesian():
     obs = _obs(n=256, seed=2)
-    p_a = obs[:, :3]
+    p_a = arm_position(obs)
     g = torch.Generator().manual_seed(1)
     a_mu = (torch.rand(256, 3, generator=g) * 2 - 1) * 0.05
     a_e = -a_mu  # opposite increments: the joint-space path bends away from the chord
@@ -173,11 +174,11 @@ def test_potential_hrlp_adds_a_telescoping_sum(seed, gamma, length):
 def _return(h: HRLP, positions: list[float]) -> float:
     """Undiscounted shaped return of a 1-D walk at distances `positions` from the target."""
     obs = torch.zeros(len(positions), 9)
-    obs[:, 0] = torch.tensor(positions)  # target at the origin
+    arm_position(obs)[:, 0] = torch.tensor(positions)  # target at the origin
     no = torch.zeros(1, dtype=torch.bool)
     total = 0.0
     for t in range(len(positions) - 1):
-        r = -obs[t + 1, 0:3].norm().unsqueeze(0)  # Eq. 35
+        r = -arm_position(obs[t + 1]).norm().unsqueeze(0)  # Eq. 35
         total += h(obs[t : t + 1], obs[t + 1 : t + 2], r, no).item()
     return total
 

@@ -16,6 +16,7 @@ import egac
 from egac.sim.config import EnvConfig
 from egac.sim.env import ARAEnv
 from egac.sim.gym_adapter import ARAGymEnv, ARAVectorEnv, resolve_device, to_host
+from egac.sim.obs import ARM_POS, TARGET_POS
 
 ENV_ID = "egac/ARA-v0"
 # Short episodes so that tests cross episode ends quickly.
@@ -27,7 +28,7 @@ EXPECTED_WARNINGS = ("infinity", "different from the unwrapped")
 
 def toward_target(obs: np.ndarray) -> np.ndarray:
     """Step the set-point straight at the target: reaches success in a few steps."""
-    return np.clip(obs[..., 6:9] - obs[..., 0:3], -0.05, 0.05).astype(np.float32)
+    return np.clip(obs[..., TARGET_POS] - obs[..., ARM_POS], -0.05, 0.05).astype(np.float32)
 
 
 def run_checker(env: gym.Env) -> list[str]:
@@ -72,7 +73,8 @@ def test_spaces_and_step_types():
     assert set(info) == {"error", "is_success"}
     # Eq. 35: the reward is minus the tracking error, which the obs also gives.
     assert reward == pytest.approx(-info["error"])
-    assert info["error"] == pytest.approx(float(np.linalg.norm(obs[6:9] - obs[0:3])), abs=1e-6)
+    error = np.linalg.norm(obs[TARGET_POS] - obs[ARM_POS])
+    assert info["error"] == pytest.approx(float(error), abs=1e-6)
 
 
 def test_seeded_rollouts_are_deterministic_across_episode_ends():
@@ -131,7 +133,7 @@ def test_truncation_returns_final_obs_and_a_fresh_full_length_episode_follows():
             obs, _, terminated, truncated, _ = env.step(np.zeros(3, np.float32))
             length += 1
             # No jump inside an episode: the arm moves continuously.
-            assert np.abs(obs[0:3] - prev[0:3]).max() < 0.05
+            assert np.abs(obs[ARM_POS] - prev[ARM_POS]).max() < 0.05
             prev = obs
         assert truncated and not terminated
         lengths.append(length)

@@ -7,11 +7,12 @@ One control step, for all envs at once:
     → computed-torque PD servo + Lagrangian dynamics, ``substeps`` physics steps
     → FK and Jacobian: the new p_a, ṗ_a.
 
-Observation s = [p_a, ṗ_a, p_t] (9, body frame), reward r = −‖p_t − p_a‖ (Eq. 35);
-``terminated`` when the error is within ``success_threshold``, ``truncated`` after
-``max_episode_steps``. Done envs are reset in the same step: ``obs`` is the first
-observation of the new episode and ``final_obs`` the true last observation of the old one,
-which is what a TD target must bootstrap from on truncation.
+Observation s = [p_a, ṗ_a, p_t] (9, body frame; the layout :mod:`egac.sim.obs` names),
+reward r = −‖p_t − p_a‖ (Eq. 35); ``terminated`` when the error is within
+``success_threshold``, ``truncated`` after ``max_episode_steps``. Done envs are reset in
+the same step: ``obs`` is the first observation of the new episode and ``final_obs`` the
+true last observation of the old one, which is what a TD target must bootstrap from on
+truncation.
 """
 
 from __future__ import annotations
@@ -25,15 +26,15 @@ from egac.sim import kinematics as kin
 from egac.sim import rng
 from egac.sim.config import DisturbanceConfig, EnvConfig, TargetConfig
 from egac.sim.dynamics import ArmParams, physics_substeps, soa
+from egac.sim.obs import OBS_DIM, observation
 from egac.sim.targets import BaseSway, Target, sample_region
 
-OBS_DIM = 9
 ACT_DIM = 3
 
 
 def _obs_soa(p_a: Tensor, v_a: Tensor, p_t: Tensor) -> Tensor:
-    """[p_a, ṗ_a, p_t] as an ``(n, 9)`` view of (9, n) storage: inside a compiled step every
-    row is written contiguously, which keeps the fused loop vectorised."""
+    """:func:`egac.sim.obs.observation` as an ``(n, 9)`` view of (9, n) storage: inside a
+    compiled step every row is written contiguously, which keeps the fused loop vectorised."""
     return torch.cat((p_a.T, v_a.T, p_t.T), 0).T
 
 
@@ -176,8 +177,8 @@ class ARAEnv:
 
     def observe(self) -> Tensor:
         """The current observation [p_a, ṗ_a, p_t] ``(n, 9)``."""
-        return torch.cat(self._observe(self.q, self.qd, self.target_params, self.sway_params,
-                                       self.t), -1)
+        return observation(*self._observe(self.q, self.qd, self.target_params,
+                                          self.sway_params, self.t))
 
     # ------------------------------------------------------------------- step
     def _check_action(self, action: Tensor) -> Tensor:
@@ -262,7 +263,7 @@ class ARAEnv:
         ep_return = torch.where(done, zero, ep_return)
         tparams = torch.where(m, tp, tparams)
         sparams = torch.where(m, sp, sparams)
-        obs = torch.where(m, torch.cat(self._observe(q, qd, tparams, sparams, t), -1),
+        obs = torch.where(m, observation(*self._observe(q, qd, tparams, sparams, t)),
                           final_obs)
         return (q, qd, t, steps, ep_return, tparams, sparams, episode), obs
 
@@ -290,7 +291,7 @@ class ARAEnv:
         tparams[idx] = tp
         sparams[idx] = sp
         obs = final_obs
-        obs[idx] = torch.cat(self._observe(q0, qd[idx], tp, sp, t[idx]), -1)
+        obs[idx] = observation(*self._observe(q0, qd[idx], tp, sp, t[idx]))
         return (q, qd, t, steps, ep_return, tparams, sparams, episode), obs
 
     def step(self, action: Tensor) -> StepOutput:

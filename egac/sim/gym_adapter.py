@@ -43,7 +43,8 @@ from gymnasium.vector.utils import batch_space
 from torch import Tensor
 
 from egac.sim.config import DisturbanceConfig, EnvConfig, TargetConfig
-from egac.sim.env import ACT_DIM, OBS_DIM, ARAEnv
+from egac.sim.env import ACT_DIM, ARAEnv
+from egac.sim.obs import OBS_DIM
 
 __all__ = ["ARAGymEnv", "ARAVectorEnv", "as_config", "resolve_device"]
 

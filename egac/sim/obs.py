@@ -7,6 +7,7 @@ observation uses these slices or helpers, never literal indices.
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor
 
 ARM_POS = slice(0, 3)
@@ -16,6 +17,11 @@ ARM_VEL = slice(3, 6)
 TARGET_POS = slice(6, 9)
 """p_t, the target position [m]."""
 OBS_DIM = 9
+
+
+def observation(p_a: Tensor, v_a: Tensor, p_t: Tensor) -> Tensor:
+    """s = [p_a, ṗ_a, p_t] ``(n, 9)`` from its parts, each ``(n, 3)``, in the slices' order."""
+    return torch.cat((p_a, v_a, p_t), -1)
 
 
 def arm_position(obs: Tensor) -> Tensor:
