@@ -65,17 +65,18 @@ from egac.checkpoint import (
     latest_checkpoint,
     load_checkpoint,
 )
+from egac.checks import ConfigError, check
 from egac.config import (
     ALGOS,
     Config,
-    ConfigError,
-    _unknown_keys,
+    check_known_keys,
     resolve_device,
     resolve_threads,
     validate,
 )
 from egac.sim.config import DisturbanceConfig, TargetConfig
-from egac.sim.env import ACT_DIM, OBS_DIM, ARAEnv
+from egac.sim.env import ACT_DIM, ARAEnv
+from egac.sim.obs import OBS_DIM, arm_position, arm_velocity, target_position
 from egac.sim.targets import SPIRAL_TURNS
 
 log = logging.getLogger("egac.evaluate")
@@ -123,14 +124,19 @@ class EvalConfig:
     experiment_kind: str = "exp1"
     """exp1 (spiral, base sway) or exp2 (planar arc, stationary base): a key of
     ``experiments``. ``target.*`` / ``disturbance.*`` override any part of it."""
-    experiments: dict[str, ExperimentPreset] = field(default_factory=dict)
-    """The presets ``experiment_kind`` chooses from (conf/evaluate.yaml)."""
+    experiments: dict[str, ExperimentPreset] = field(default_factory=lambda: {
+        "exp1": ExperimentPreset(target="spiral", disturbance="base_sway"),  # Fig. 12-15
+        "exp2": ExperimentPreset(target="planar_arc", disturbance="none"),  # Fig. 16-19
+    })
+    """The presets ``experiment_kind`` chooses from; conf/evaluate.yaml sets ``target.kind``
+    and ``disturbance.kind`` from the chosen one."""
     target: TargetConfig = field(default_factory=TargetConfig)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     steps: int | None = None
     """Control steps to track; null: ``seconds``, else the whole trajectory."""
     seconds: float | None = None
-    """Seconds to track (rounded to control steps); null: ``steps``, else the trajectory."""
+    """Seconds to track (rounded to control steps); null: ``steps``, else the trajectory
+    (three spiral turns, 37.7 s; one arc sweep there and back, 19.7 s)."""
     seed: int = 0
     """Evaluation env seed: the arm's start and the sway phases (same for every checkpoint)."""
     steady_state_fraction: float = 0.5
@@ -150,11 +156,6 @@ class EvalConfig:
 ConfigStore.instance().store(name="evaluate_schema", node=EvalConfig)
 
 
-def _check(cond: bool, key: str, msg: str) -> None:
-    if not cond:
-        raise ConfigError(f"{key}: {msg}")
-
-
 def validate_eval(cfg: DictConfig) -> EvalConfig:
     """Check a composed ``evaluate`` config; :class:`ConfigError` names the key."""
     if OmegaConf.is_missing(cfg, "checkpoints"):
@@ -163,39 +164,33 @@ def validate_eval(cfg: DictConfig) -> EvalConfig:
                           "checkpoints=multirun/2025-01-01/12-00-00")
     # First: target.kind and disturbance.kind are interpolated from the chosen preset.
     kinds = list(cfg.experiments)
-    _check(cfg.experiment_kind in kinds, "experiment_kind",
-           f"must be one of {', '.join(kinds)}, got {cfg.experiment_kind!r}")
-    unknown = _unknown_keys(cfg, EvalConfig, "")
-    if unknown:
-        raise ConfigError(f"{unknown[0]}: unknown key (not in the schema); "
-                          "check the spelling or drop the leading '+'")
+    check(cfg.experiment_kind in kinds, "experiment_kind",
+          f"must be one of {', '.join(kinds)}, got {cfg.experiment_kind!r}")
+    check_known_keys(cfg, EvalConfig)
     try:
         obj: EvalConfig = OmegaConf.to_object(cfg)  # type: ignore[assignment]
     except OmegaConfBaseException as e:
         raise ConfigError(f"{getattr(e, 'full_key', '') or 'config'}: {e}") from None
-    try:
-        obj.target.validate("target")
-        obj.disturbance.validate("disturbance")
-    except ValueError as e:
-        raise ConfigError(str(e)) from e
+    obj.target.validate("target")
+    obj.disturbance.validate("disturbance")
     ckpts = obj.checkpoints
     if isinstance(ckpts, str):
         obj.checkpoints = ckpts = [ckpts]
-    _check(isinstance(ckpts, list) and len(ckpts) > 0
-           and all(isinstance(p, str) and p for p in ckpts), "checkpoints",
-           f"must be a path or a non-empty list of paths, got {ckpts!r}")
-    _check(obj.steps is None or obj.seconds is None, "steps",
-           "give steps or seconds, not both")
-    _check(obj.steps is None or obj.steps >= 1, "steps", f"must be >= 1, got {obj.steps}")
-    _check(obj.seconds is None or obj.seconds > 0, "seconds",
-           f"must be > 0, got {obj.seconds}")
-    _check(0 < obj.steady_state_fraction <= 1, "steady_state_fraction",
-           f"must be in (0, 1], got {obj.steady_state_fraction}")
-    _check(0 <= obj.seed < 2**32, "seed", f"must be in [0, 2**32), got {obj.seed}")
-    _check(obj.warmup_acts >= 0, "warmup_acts", f"must be >= 0, got {obj.warmup_acts}")
-    _check(obj.threads >= 0, "threads", f"must be >= 0, got {obj.threads}")
-    _check(obj.labels is None or len(set(obj.labels)) == len(obj.labels), "labels",
-           f"must be distinct, got {obj.labels}")
+    check(isinstance(ckpts, list) and len(ckpts) > 0
+          and all(isinstance(p, str) and p for p in ckpts), "checkpoints",
+          f"must be a path or a non-empty list of paths, got {ckpts!r}")
+    check(obj.steps is None or obj.seconds is None, "steps",
+          "give steps or seconds, not both")
+    check(obj.steps is None or obj.steps >= 1, "steps", f"must be >= 1, got {obj.steps}")
+    check(obj.seconds is None or obj.seconds > 0, "seconds",
+          f"must be > 0, got {obj.seconds}")
+    check(0 < obj.steady_state_fraction <= 1, "steady_state_fraction",
+          f"must be in (0, 1], got {obj.steady_state_fraction}")
+    check(0 <= obj.seed < 2**32, "seed", f"must be in [0, 2**32), got {obj.seed}")
+    check(obj.warmup_acts >= 0, "warmup_acts", f"must be >= 0, got {obj.warmup_acts}")
+    check(obj.threads >= 0, "threads", f"must be >= 0, got {obj.threads}")
+    check(obj.labels is None or len(set(obj.labels)) == len(obj.labels), "labels",
+          f"must be distinct, got {obj.labels}")
     resolve_device(obj.device)  # raises ConfigError naming `device`
     return obj
 
@@ -391,11 +386,11 @@ def track(learner: Learner, env: ARAEnv, steps: int, global_step: int = 0,
         obs = out.final_obs
         states.append(obs)
         actions.append(action)
-    s = torch.cat(states).double().cpu().numpy()  # (steps + 1, 9)
+    s = torch.cat(states).double().cpu()  # (steps + 1, 9)
     a = torch.cat(actions).double().cpu().numpy() if actions else np.empty((0, 3))
     nan3 = np.full((1, 3), np.nan)
     dt = env.control_dt
-    p_a, v_a, p_t = s[:, 0:3], s[:, 3:6], s[:, 6:9]
+    p_a, v_a, p_t = (part(s).numpy() for part in (arm_position, arm_velocity, target_position))
     v_t = (np.gradient(p_t, dt, axis=0) if len(p_t) > 1 else np.zeros_like(p_t))
     table = {
         "step": np.arange(steps + 1),
