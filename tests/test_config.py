@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator
 
 import pytest
 import torch
-from hydra import compose, initialize_config_module
 from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig, OmegaConf
 
 import egac.config as config_mod
+from egac.compose import compose, compose_config
 from egac.config import (
     ALGOS,
     Config,
@@ -23,15 +22,9 @@ from egac.config import (
 )
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _hydra() -> Iterator[None]:
-    with initialize_config_module("egac.conf", version_base="1.3"):
-        yield
-
-
 def make(*overrides: str, algo: str | None = "ddpg") -> DictConfig:
     extra = [f"+algo={algo}"] if algo else []
-    return compose("config", overrides=[*extra, *overrides])
+    return compose([*extra, *overrides])
 
 
 def error_text(exc: BaseException) -> str:
@@ -52,6 +45,22 @@ def test_every_algo_composes_into_its_schema(name: str) -> None:
     typed = validate(make(algo=name))
     assert typed.algo.name == name
     assert isinstance(typed.algo, ALGOS[name].config)
+
+
+def test_compose_works_inside_an_initialised_hydra_and_leaves_it_as_it_was() -> None:
+    """A notebook or app that initialised Hydra for its own config dir keeps it."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+
+    assert compose_config(["+algo=sac", "seed=4"]).seed == 4  # none initialised
+    assert not GlobalHydra.instance().is_initialized()
+    with initialize_config_module("egac.conf", version_base="1.3"):
+        outer = GlobalHydra.instance().hydra
+        assert compose(["+algo=egac"]).algo.name == "egac"
+        assert GlobalHydra.instance().hydra is outer
+        assert hydra_compose("config", overrides=["+algo=ddpg"]).algo.name == "ddpg"
+    assert list(compose(["checkpoints=[a.pt]"], "evaluate").checkpoints) == ["a.pt"]
 
 
 def test_config_yaml_values_are_the_schema_defaults() -> None:

@@ -7,17 +7,16 @@ import os
 import re
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import torch
-from hydra import compose, initialize_config_module
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from egac.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint, save_checkpoint
+from egac.compose import compose
 from egac.config import ConfigError
 from egac.evaluate import (
     SUMMARY_COLUMNS,
@@ -67,14 +66,8 @@ def _run(sweep: Path, algo: str, seed: int = 0) -> Path:
                 in p.name)
 
 
-@pytest.fixture
-def hydra_compose() -> Iterator[None]:
-    with initialize_config_module("egac.conf", version_base="1.3"):
-        yield
-
-
 def _cfg(*overrides: str):  # type: ignore[no-untyped-def]
-    return validate_eval(compose("evaluate", overrides=list(overrides)))
+    return validate_eval(compose(overrides, "evaluate"))
 
 
 # ------------------------------------------------------------------------- the CLI
@@ -161,7 +154,7 @@ def test_help_describes_the_evaluation(cli_errors) -> None:  # type: ignore[no-u
 
 
 # ------------------------------------------------------------------------- the API
-def test_exp2_is_the_planar_arc_on_a_still_base(hydra_compose, sweep: Path,
+def test_exp2_is_the_planar_arc_on_a_still_base(sweep: Path,
                                                 tmp_path: Path) -> None:
     # A run directory's name holds '=' and ',': Hydra's grammar wants it quoted.
     cfg = _cfg(f"checkpoints='{_run(sweep, 'ddpg')}'", "experiment_kind=exp2", "steps=20",
@@ -177,7 +170,7 @@ def test_exp2_is_the_planar_arc_on_a_still_base(hydra_compose, sweep: Path,
         "static")
 
 
-def test_default_duration_is_the_whole_trajectory(hydra_compose) -> None:
+def test_default_duration_is_the_whole_trajectory() -> None:
     spiral = _cfg("checkpoints=x").target
     assert trajectory_seconds(spiral) == pytest.approx(3 * 2 * math.pi * 0.06 / 0.03)
     assert rollout_steps(_cfg("checkpoints=x"), 0.05, 256) == 754
@@ -252,7 +245,7 @@ def test_a_learner_state_that_does_not_fit_its_config_is_refused(sweep: Path,
         load_policy(path)
 
 
-def test_unusable_checkpoint_paths_are_named(hydra_compose, sweep: Path,
+def test_unusable_checkpoint_paths_are_named(sweep: Path,
                                              tmp_path: Path) -> None:
     (tmp_path / "garbage.pt").write_bytes(b"not a checkpoint")
     (tmp_path / "empty").mkdir()
@@ -267,7 +260,7 @@ def test_unusable_checkpoint_paths_are_named(hydra_compose, sweep: Path,
     assert not (tmp_path / "out").exists()
 
 
-def test_settings_are_checked_before_anything_runs(hydra_compose, sweep: Path,
+def test_settings_are_checked_before_anything_runs(sweep: Path,
                                                    tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="steps: give steps or seconds, not both"):
         _cfg("checkpoints=x", "steps=3", "seconds=1")

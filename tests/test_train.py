@@ -12,7 +12,6 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import torch
-from hydra import compose, initialize_config_module
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from egac.checkpoint import (
@@ -21,7 +20,8 @@ from egac.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from egac.config import ConfigError, validate
+from egac.compose import compose_config
+from egac.config import ConfigError
 from egac.logger import EPISODE_COLUMNS
 from egac.trainer import NonFiniteError, Trainer
 
@@ -99,12 +99,6 @@ def _one_thread() -> Iterator[None]:
     torch.set_num_threads(threads)
 
 
-@pytest.fixture
-def hydra_compose() -> Iterator[None]:
-    with initialize_config_module("egac.conf", version_base="1.3"):
-        yield
-
-
 # --------------------------------------------------------------------------- CLI
 @pytest.fixture(scope="module")
 def cli(tmp_path_factory: pytest.TempPathFactory
@@ -152,9 +146,8 @@ def test_bad_value_stops_before_training_naming_the_key(cli) -> None:  # type: i
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
-def test_cuda_without_gpu_stops_with_a_clear_message(tmp_path: Path,
-                                                     hydra_compose: None) -> None:
-    cfg = validate(compose("config", overrides=["+algo=ddpg", *TINY, "device=cuda"]))
+def test_cuda_without_gpu_stops_with_a_clear_message(tmp_path: Path) -> None:
+    cfg = compose_config(["+algo=ddpg", *TINY, "device=cuda"])
     with pytest.raises(ConfigError, match=re.escape("device: 'cuda' was asked for but")):
         Trainer(cfg, tmp_path)
     assert not any(tmp_path.iterdir())
@@ -203,9 +196,9 @@ def test_multirun_names_run_dirs_from_the_overrides(tmp_path: Path) -> None:
         assert (run / "episodes.csv").exists()
 
 
-def test_fresh_run_refuses_a_used_run_dir(ddpg_run: Path, hydra_compose: None) -> None:
+def test_fresh_run_refuses_a_used_run_dir(ddpg_run: Path) -> None:
     before = {p: p.stat().st_mtime_ns for p in ddpg_run.rglob("*") if p.is_file()}
-    cfg = validate(compose("config", overrides=["+algo=ddpg", *RESUME]))
+    cfg = compose_config(["+algo=ddpg", *RESUME])
     with pytest.raises(FileExistsError, match="already holds another run's results"):
         Trainer(cfg, ddpg_run)
     assert {p: p.stat().st_mtime_ns for p in ddpg_run.rglob("*") if p.is_file()} == before
@@ -239,14 +232,13 @@ def test_resumed_run_matches_the_uninterrupted_one(ddpg_run: Path, tmp_path: Pat
     assert torch.equal(end_a["rng"]["torch"], end_b["rng"]["torch"])
 
 
-def test_resume_into_its_own_run_dir_continues_the_tables(ddpg_run: Path, tmp_path: Path,
-                                                          hydra_compose: None) -> None:
+def test_resume_into_its_own_run_dir_continues_the_tables(ddpg_run: Path, tmp_path: Path) -> None:
     import shutil
 
     run = tmp_path / "copy"
     shutil.copytree(ddpg_run, run)
-    cfg = validate(compose("config", overrides=[
-        "+algo=ddpg", *RESUME, f"resume={run / 'checkpoints' / 'step_000000200.pt'}"]))
+    cfg = compose_config([
+        "+algo=ddpg", *RESUME, f"resume={run / 'checkpoints' / 'step_000000200.pt'}"])
     Trainer(cfg, run).train()
     a = pd.read_csv(ddpg_run / "episodes.csv").drop(columns="wall_time")
     b = pd.read_csv(run / "episodes.csv").drop(columns="wall_time")
@@ -257,8 +249,7 @@ def test_resume_into_its_own_run_dir_continues_the_tables(ddpg_run: Path, tmp_pa
         assert continued[tag] == full[tag], tag
 
 
-def test_missing_truncated_and_mismatched_checkpoints(ddpg_run: Path, tmp_path: Path,
-                                                      hydra_compose: None) -> None:
+def test_missing_truncated_and_mismatched_checkpoints(ddpg_run: Path, tmp_path: Path) -> None:
     good = ddpg_run / "checkpoints" / "step_000000200.pt"
     with pytest.raises(CheckpointError, match="no such file"):
         load_checkpoint(tmp_path / "nope.pt")
@@ -275,7 +266,7 @@ def test_missing_truncated_and_mismatched_checkpoints(ddpg_run: Path, tmp_path: 
         load_checkpoint(tmp_path)
 
     def trainer(*overrides: str) -> Trainer:
-        cfg = validate(compose("config", overrides=[*RESUME, f"resume={good}", *overrides]))
+        cfg = compose_config([*RESUME, f"resume={good}", *overrides])
         return Trainer(cfg, tmp_path / "new")
 
     with pytest.raises(CheckpointError, match=re.escape(
@@ -322,9 +313,9 @@ def test_checkpoint_writes_are_atomic(tmp_path: Path, monkeypatch: pytest.Monkey
 # --------------------------------------------------------------------------- divergence
 @pytest.mark.parametrize("poison", ["loss", "parameter"])
 def test_non_finite_stops_the_run_and_keeps_the_last_good_checkpoint(
-        tmp_path: Path, hydra_compose: None, poison: str) -> None:
-    cfg = validate(compose("config", overrides=["+algo=ddpg", *TINY, "train.total_steps=300",
-                                                "train.checkpoint_interval=100"]))
+        tmp_path: Path, poison: str) -> None:
+    cfg = compose_config(["+algo=ddpg", *TINY, "train.total_steps=300",
+                                                "train.checkpoint_interval=100"])
     trainer = Trainer(cfg, tmp_path)
     update = trainer.learner.update
 
