@@ -504,19 +504,16 @@ def evaluate(checkpoints: Sequence[Path], args: argparse.Namespace) -> bool:
 def compose_egac(args: argparse.Namespace) -> tuple[Any, dict[str, Any], list[str]]:
     """The Eg-ac run config with the extra overrides: (typed config, its plain tree, the
     default ``override_dirname`` exclude keys)."""
-    from hydra import compose, initialize_config_module
     from omegaconf import OmegaConf, open_dict
 
-    import egac.config as ec  # registers the schemas
+    from egac.compose import compose
+    from egac.config import validate
 
-    with initialize_config_module("egac.conf", version_base="1.3"):
-        cfg = compose("config", overrides=["+algo=egac", *fixed_overrides(args)],
-                      return_hydra_config=True)
+    cfg = compose(["+algo=egac", *fixed_overrides(args)], return_hydra_config=True)
     exclude = [str(k) for k in cfg.hydra.job.config.override_dirname.exclude_keys]
     with open_dict(cfg):
         del cfg["hydra"]
-    typed = ec.validate(cfg)
-    return typed, OmegaConf.to_container(cfg, resolve=True), exclude
+    return validate(cfg), OmegaConf.to_container(cfg, resolve=True), exclude
 
 
 def reference_returns(cfg: Any, episodes: int = analysis.GROUP_SIZE,
@@ -525,41 +522,18 @@ def reference_returns(cfg: Any, episodes: int = analysis.GROUP_SIZE,
     """The first ``episodes`` Eq. 35 returns of each of ``n_envs`` envs of the training env
     (its config, another seed) under a uniform random policy and under the encourager:
     ``{name: (n_envs, episodes)}``. Consecutive episodes of one env, as a run's groups."""
-    import dataclasses
-
     import torch
 
     from egac.algos.guide import Encourager
-    from egac.sim.env import ARAEnv
+    from egac.rollout import evaluation_env, random_policy, rollout
 
     torch.set_num_threads(1)
-    env_cfg = dataclasses.replace(cfg.env, num_envs=n_envs, compile=False)
     bound = float(cfg.env.action_bound)
-    gen = torch.Generator().manual_seed(seed)
-    out = {}
-    with torch.no_grad():
-        for name in ("random", "encourager"):
-            env = ARAEnv(env_cfg, cfg.target, cfg.disturbance, device="cpu", seed=seed)
-            env.check_finite = False
-            enc = Encourager(cfg.algo.encourager, bound)
-            obs = env.reset()
-            rets = torch.full((n_envs, episodes), math.nan)
-            count = torch.zeros(n_envs, dtype=torch.long)
-            for _ in range(episodes * env_cfg.max_episode_steps):
-                act = ((torch.rand(n_envs, 3, generator=gen) * 2 - 1) * bound
-                       if name == "random" else enc(obs))
-                step = env.step(act)
-                enc.reset(step.done)
-                new = step.done & (count < episodes)
-                if bool(new.any()):
-                    rows = new.nonzero().squeeze(1)
-                    rets[rows, count[rows]] = step.episode_return[rows].float()
-                    count[rows] += 1
-                    if bool((count >= episodes).all()):
-                        break
-                obs = step.obs
-            out[name] = rets.numpy().astype(float)
-    return out
+    policies = {"random": random_policy(bound, seed),
+                "encourager": Encourager(cfg.algo.encourager, bound)}
+    return {name: rollout(policy, evaluation_env(cfg, n_envs, seed, compile=False),
+                          episodes).returns.numpy().astype(float)
+            for name, policy in policies.items()}
 
 
 def choose_threshold(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:

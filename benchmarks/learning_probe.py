@@ -35,83 +35,52 @@ row. Nothing here is asserted; ``tests/test_learning.py`` pins the behaviour.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import statistics
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
 import torch.nn.functional as F
-from hydra import compose, initialize_config_module
-from torch import Tensor
 
-from egac.algos.guide import Encourager
-from egac.config import Config, validate
-from egac.sim.env import ARAEnv
+from egac.algos.guide import Encourager, EncouragerConfig
+from egac.compose import compose_config
+from egac.config import Config
+from egac.rollout import (
+    EVAL_SEED,
+    Policy,
+    deterministic_policy,
+    evaluation_env,
+    random_policy,
+    rollout,
+)
+from egac.sim.obs import tracking_error
 from egac.trainer import Trainer
-
-Policy = Callable[[Tensor], Tensor]
-
-EVAL_SEED = 10_007
-"""Seed of the evaluation env: its episodes differ from every training seed's."""
 
 
 def make_config(algo: str, seed: int, steps: int, overrides: Sequence[str]) -> Config:
-    with initialize_config_module("egac.conf", version_base="1.3"):
-        cfg = compose("config", overrides=[
-            f"+algo={algo}", f"seed={seed}", f"train.total_steps={steps}", "device=cpu",
-            "threads=1", "train.progress_bar=false", "train.checkpoint_interval=0",
-            *overrides])
-    return validate(cfg)
+    return compose_config([
+        f"+algo={algo}", f"seed={seed}", f"train.total_steps={steps}", "device=cpu",
+        "threads=1", "train.progress_bar=false", "train.checkpoint_interval=0", *overrides])
 
 
-@torch.no_grad()
 def evaluate(policy: Policy, cfg: Config, episodes: int, seed: int = EVAL_SEED
              ) -> dict[str, float]:
-    """One episode in each of ``episodes`` envs (the training env's config, ``episodes``
-    of them): success rate, mean length, mean return, mean error at the episode's end."""
-    env_cfg = dataclasses.replace(cfg.env, num_envs=episodes)
-    env = ARAEnv(env_cfg, cfg.target, cfg.disturbance, seed=seed)
-    env.check_finite = False
-    obs = env.reset()
-    n = episodes
-    finished = torch.zeros(n, dtype=torch.bool)
-    success = torch.zeros(n, dtype=torch.bool)
-    length, ret, err = torch.zeros(n), torch.zeros(n), torch.zeros(n)
-    for _ in range(env_cfg.max_episode_steps):
-        out = env.step(policy(obs))
-        new = out.done & ~finished
-        success |= new & out.success
-        length = torch.where(new, out.episode_length.float(), length)
-        ret = torch.where(new, out.episode_return, ret)
-        err = torch.where(new, out.error, err)
-        finished |= out.done
-        obs = out.obs
-    return {"succ": success.float().mean().item(), "len": length.mean().item(),
-            "ret": ret.mean().item(), "err_end": err.mean().item()}
-
-
-def random_policy(bound: float, seed: int = 0) -> Policy:
-    g = torch.Generator().manual_seed(seed)
-    return lambda obs: (torch.rand(obs.shape[0], 3, generator=g) * 2 - 1) * bound
+    """One episode in each of ``episodes`` envs (the training env's config): success rate,
+    mean length, mean return, mean error at the episode's end."""
+    s = rollout(policy, evaluation_env(cfg, episodes, seed)).summary()
+    return {"succ": s["success"], "len": s["length"], "ret": s["return"],
+            "err_end": s["error"]}
 
 
 def encourager_policy(cfg: Config) -> Policy:
-    from egac.algos.guide import EncouragerConfig
-
     gains = cfg.algo.encourager if hasattr(cfg.algo, "encourager") else EncouragerConfig()
     return Encourager(gains, cfg.env.action_bound)
-
-
-def learner_policy(trainer: Trainer) -> Policy:
-    learner, step = trainer.learner, trainer.global_step
-    return lambda obs: learner.act(obs, step, explore=False)
 
 
 def diagnostics(trainer: Trainer, samples: int = 1000) -> dict[str, float]:
@@ -132,7 +101,7 @@ def diagnostics(trainer: Trainer, samples: int = 1000) -> dict[str, float]:
         ab_on = (branch > 0).float().mean().item() if len(critic.action_branch) else math.nan
     a = mu.clone().requires_grad_(True)
     grad = torch.autograd.grad(critic(batch.obs, a).sum(), a)[0] * bound
-    error = batch.obs[:, 6:9] - batch.obs[:, 0:3]
+    error = tracking_error(batch.obs)
     qb = critic.q_bound
     return {
         "q_mean": q.mean().item(),
@@ -158,7 +127,8 @@ def run_one(algo: str, variant: str, overrides: Sequence[str], seed: int, steps:
 
         eps = pd.read_csv(Path(run_dir) / "episodes.csv")
     row: dict[str, Any] = {"algo": algo, "variant": variant, "seed": seed}
-    row.update(evaluate(learner_policy(trainer), cfg, eval_episodes))
+    row.update(evaluate(deterministic_policy(trainer.learner, trainer.global_step), cfg,
+                        eval_episodes))
     row.update(tr_eps=result.episodes,
                tr_succ=float(eps["success"].tail(20).mean()) if len(eps) else 0.0)
     row.update(diagnostics(trainer))

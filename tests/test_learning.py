@@ -27,22 +27,23 @@ three minutes on two cores.
 
 from __future__ import annotations
 
-import dataclasses
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-import torch
-from hydra import compose, initialize_config_module
-from torch import Tensor
 
-from egac.config import Config, validate
-from egac.sim.env import ARAEnv
+from egac.compose import compose_config
+from egac.config import Config
+from egac.rollout import (
+    EVAL_SEED,
+    Policy,
+    deterministic_policy,
+    evaluation_env,
+    random_policy,
+    rollout,
+)
 from egac.trainer import Trainer
 
 EVAL_EPISODES = 64
-EVAL_SEED = 10_007
-"""Evaluation episodes come from a seed no training run uses."""
 
 BUDGET = [
     "device=cpu",
@@ -62,37 +63,16 @@ pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def make_config(algo: str, *overrides: str) -> Config:
-    with initialize_config_module("egac.conf", version_base="1.3"):
-        return validate(compose("config", overrides=[f"+algo={algo}", *BUDGET, *overrides]))
+    return compose_config([f"+algo={algo}", *BUDGET, *overrides])
 
 
-@torch.no_grad()
-def evaluate(policy: Callable[[Tensor], Tensor], cfg: Config) -> dict[str, float]:
+def evaluate(policy: Policy, cfg: Config) -> dict[str, float]:
     """One episode in each of ``EVAL_EPISODES`` envs: success rate, mean length and mean
     tracking error at the episode's end."""
-    env_cfg = dataclasses.replace(cfg.env, num_envs=EVAL_EPISODES)
-    env = ARAEnv(env_cfg, cfg.target, cfg.disturbance, seed=EVAL_SEED)
-    obs = env.reset()
-    finished = torch.zeros(EVAL_EPISODES, dtype=torch.bool)
-    success = torch.zeros(EVAL_EPISODES, dtype=torch.bool)
-    length = torch.zeros(EVAL_EPISODES)
-    error = torch.zeros(EVAL_EPISODES)
-    for _ in range(env_cfg.max_episode_steps):
-        out = env.step(policy(obs))
-        new = out.done & ~finished
-        success |= new & out.success
-        length = torch.where(new, out.episode_length.float(), length)
-        error = torch.where(new, out.error, error)
-        finished |= out.done
-        obs = out.obs
-    assert bool(finished.all())
-    return {"success": success.float().mean().item(), "length": length.mean().item(),
-            "error": error.mean().item()}
-
-
-def random_policy(bound: float) -> Callable[[Tensor], Tensor]:
-    g = torch.Generator().manual_seed(0)
-    return lambda obs: (torch.rand(obs.shape[0], 3, generator=g) * 2 - 1) * bound
+    episodes = rollout(policy, evaluation_env(cfg, EVAL_EPISODES, EVAL_SEED))
+    assert not episodes.returns.isnan().any()  # every env finished its episode
+    s = episodes.summary()
+    return {"success": s["success"], "length": s["length"], "error": s["error"]}
 
 
 def train_and_compare(algo: str, tmp_path: Path, *overrides: str
@@ -101,10 +81,9 @@ def train_and_compare(algo: str, tmp_path: Path, *overrides: str
     cfg = make_config(algo, *overrides)
     trainer = Trainer(cfg, tmp_path)
     trainer.train()
-    learner, step = trainer.learner, trainer.global_step
-    trained = evaluate(lambda obs: learner.act(obs, step, explore=False), cfg)
+    trained = evaluate(deterministic_policy(trainer.learner, trainer.global_step), cfg)
     random = evaluate(random_policy(cfg.env.action_bound), cfg)
-    trained["compile_seconds"] = getattr(learner, "compile_seconds", None)
+    trained["compile_seconds"] = getattr(trainer.learner, "compile_seconds", None)
     print(f"\n{algo}: trained {trained}\n{' ' * len(algo)}  random  {random}")
     return trained, random
 
