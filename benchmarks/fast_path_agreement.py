@@ -35,35 +35,19 @@ from egac import analysis
 
 
 def load_path(root: Path, algo: str, label: str) -> analysis.SweepData:
-    data = analysis.load(root)
-    keep = data.runs["algo"] == algo
-    runs = data.runs[keep].copy()
-    if runs.empty:
+    everything = analysis.load(root)
+    data = analysis.subset(everything, everything.runs["algo"] == algo)
+    if data.runs.empty:
         raise SystemExit(f"{root}: no runs of algo {algo!r} (found "
-                         f"{', '.join(sorted(data.runs['algo'].unique()))})")
-    names = set(runs["run"])
-    episodes = data.episodes[data.episodes["run"].isin(names)].copy()
+                         f"{', '.join(sorted(everything.runs['algo'].unique()))})")
     # Finished runs only: a run whose episodes stop short of its budget was interrupted.
-    last = episodes.groupby("run")["step"].max()
-    done = {r for r in names if last.get(r, 0) >= 0.98 * float(
-        runs.loc[runs["run"] == r, "total_steps"].iloc[0])}
-    runs = runs[runs["run"].isin(done)]
-    episodes = episodes[episodes["run"].isin(done)]
-    for df in (runs, episodes):
+    last = data.episodes.groupby("run")["step"].max()
+    data = analysis.subset(data, data.runs["run"].map(last).fillna(0)
+                           >= 0.98 * data.runs["total_steps"].astype(float))
+    for df in (data.runs, data.scalars, data.episodes):
         df["algo"] = label
         df["run"] = label + "/" + df["run"]
-    return analysis.SweepData(root=root, runs=runs, scalars=data.scalars.iloc[0:0],
-                              episodes=episodes)
-
-
-def final_return(data: analysis.SweepData, fraction: float) -> pd.DataFrame:
-    rows = []
-    for r in data.runs.itertuples(index=False):
-        ep = data.episodes[data.episodes["run"] == r.run]
-        tail = ep[ep["step"] > (1.0 - fraction) * float(r.total_steps)]
-        rows.append({"run": r.run, "algo": r.algo, "seed": r.seed,
-                     "final_return": float(tail["return"].mean())})
-    return pd.DataFrame(rows)
+    return data
 
 
 def permutation_p(a: np.ndarray, b: np.ndarray, reps: int, seed: int) -> float:
@@ -97,7 +81,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                               scalars=parts[0].scalars,
                               episodes=pd.concat([d.episodes for d in parts], ignore_index=True))
     per_run = analysis.steps_to_threshold(data, args.threshold)
-    final = final_return(data, args.final_fraction)
+    final = analysis.final_returns(data, args.final_fraction)
     out: dict[str, Any] = {"algo": args.algo, "threshold": args.threshold,
                            "eager": str(args.eager), "compiled": str(args.compiled)}
     out["steps"] = analysis.aggregate(per_run, "steps", reps=args.reps).to_dict("records")

@@ -79,13 +79,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = p.parse_args(argv)
 
     data = load_sweeps(args.sweeps)
-    runs, ep = data.runs.copy(), data.episodes.copy()
+    if args.seeds is not None:
+        data = analysis.subset(data, data.runs["seed"].astype(int) < args.seeds)
+    runs, ep = data.runs, data.episodes
     if args.by == "variant":  # the group label replaces the algorithm name in every table
         label = {r.run: variant(r.overrides, r.algo) for r in runs.itertuples(index=False)}
         runs["algo"], ep["algo"] = runs["run"].map(label), ep["run"].map(label)
-    if args.seeds is not None:
-        runs = runs[runs["seed"].astype(int) < args.seeds]
-        ep = ep[ep["run"].isin(set(runs["run"]))]
     windows = pd.cut(ep["step"], list(WINDOWS), right=False)
     by_window = ep.groupby([windows, "algo"], observed=True)["return"].mean().unstack("algo")
 

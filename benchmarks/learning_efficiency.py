@@ -571,14 +571,6 @@ CENSORED = ("steps", "wall_time")
 """Metrics of :func:`analysis.steps_to_threshold`, where a run can be censored."""
 
 
-def _subset(data: analysis.SweepData, names: set[str]) -> analysis.SweepData:
-    def keep(df: pd.DataFrame) -> pd.DataFrame:
-        return df[df["run"].isin(names)].reset_index(drop=True)
-
-    return analysis.SweepData(data.root, keep(data.runs), keep(data.scalars),
-                              keep(data.episodes))
-
-
 def per_run_metrics(sweep_dir: Path, run_dirs: Sequence[Path], threshold: float,
                     evals: Mapping[str, Mapping[Path, dict]], steps: int) -> pd.DataFrame:
     """One row per run dir: run keys, ``path``, and every column of :data:`METRICS` (plus
@@ -589,13 +581,12 @@ def per_run_metrics(sweep_dir: Path, run_dirs: Sequence[Path], threshold: float,
     data = analysis.load(sweep_dir, tags=SCALAR_TAGS)
     by_path = {Path(p).resolve(): r for p, r in zip(data.runs["path"], data.runs["run"],
                                                      strict=True)}
-    data = _subset(data, {by_path[d.resolve()] for d in run_dirs})
+    data = analysis.subset(data, {by_path[d.resolve()] for d in run_dirs})
     table = analysis.steps_to_threshold(data, threshold).set_index("run")
     summary = analysis.run_summary(data).set_index("run")
     critic = analysis.scalar_curve(data.scalars, "train/critic_loss")
-    tail = critic[critic["step"] > (1 - TAIL) * steps].groupby("run")["value"].mean()
-    ep = data.episodes
-    final_return = ep[ep["step"] > (1 - TAIL) * steps].groupby("run")["return"].mean()
+    tail = analysis.final_window(critic, data.runs, TAIL).groupby("run")["value"].mean()
+    final_return = analysis.final_returns(data, TAIL).set_index("run")["final_return"]
     last = critic.groupby("run")["value"].last()
     rows = []
     for r in data.runs.itertuples(index=False):

@@ -21,7 +21,8 @@ overrides, seed, step, episode, tag, value; episode columns become tags ``episod
 The paper's views: :func:`episode_groups` (Fig. 7, 8, 10: every four episodes averaged,
 steps per episode, steps per second), :func:`run_summary` (Fig. 9: training time),
 :func:`scalar_curve` (Fig. 11: ``train/critic_loss``), :func:`load_evaluation`
-(Fig. 12-20, the CSVs of :mod:`egac.evaluate`).
+(Fig. 12-20, the CSVs of :mod:`egac.evaluate`); :func:`subset` selects runs,
+:func:`final_returns` (over :func:`final_window`) is the settled level of a run.
 
 Learning efficiency (DESIGN.md §6; Agarwal et al. 2021, "Deep RL at the edge of the
 statistical precipice"):
@@ -215,6 +216,21 @@ def load(root: str | Path, tags: Iterable[str] | None = None) -> SweepData:
                          "wall_time"]])
 
 
+def subset(data: SweepData, runs: Iterable[str] | pd.Series) -> SweepData:
+    """The runs ``runs`` of ``data`` (run names, or a boolean mask over ``data.runs``), in
+    all three tables, re-indexed; the root stays. E.g. one algorithm's runs:
+    ``subset(data, data.runs["algo"] == "ddpg")``, seeds 0-4:
+    ``subset(data, data.runs["seed"] < 5)``."""
+    if isinstance(runs, pd.Series) and runs.dtype == bool:
+        runs = data.runs.loc[runs, "run"]
+    names = set(runs)
+
+    def keep(df: pd.DataFrame) -> pd.DataFrame:
+        return df[df["run"].isin(names)].reset_index(drop=True)
+
+    return SweepData(data.root, keep(data.runs), keep(data.scalars), keep(data.episodes))
+
+
 # ---------------------------------------------------------------------- paper's views
 def episode_groups(episodes: pd.DataFrame, size: int = GROUP_SIZE) -> pd.DataFrame:
     """Every ``size`` consecutive episodes of a run averaged (the paper's grouping).
@@ -267,6 +283,28 @@ def run_summary(data: SweepData) -> pd.DataFrame:
     return runs[[*RUN_KEYS, "total_steps", "episodes", "training_time_s", "steps_per_second",
                  "mean_length", "rollout/ep_rew_mean", "rollout/success_rate",
                  "train/critic_loss"]]
+
+
+def final_window(frame: pd.DataFrame, runs: pd.DataFrame, fraction: float = 0.1
+                 ) -> pd.DataFrame:
+    """The rows of ``frame`` (episodes, or a :func:`scalar_curve`) in the last ``fraction``
+    of their run's budget: ``step > (1 - fraction) · total_steps`` (``runs``: a
+    :attr:`SweepData.runs`)."""
+    if not 0 < fraction <= 1:
+        raise ValueError(f"fraction: must be in (0, 1], got {fraction}")
+    budget = frame["run"].map(runs.set_index("run")["total_steps"])
+    return frame[frame["step"] > (1 - fraction) * budget]
+
+
+def final_returns(data: SweepData, fraction: float = 0.1) -> pd.DataFrame:
+    """Per run, the mean return of the episodes that end in the last ``fraction`` of its
+    budget (:func:`final_window`; NaN for a run without one): how well it does once
+    learning has settled, and for Eg-ac once the guide is gone. Columns: the run keys,
+    ``final_return``."""
+    tail = final_window(data.episodes, data.runs, fraction).groupby("run")["return"].mean()
+    out = data.runs[list(RUN_KEYS)].copy()
+    out["final_return"] = out["run"].map(tail).astype(float)
+    return out.reset_index(drop=True)
 
 
 def curve_bands(df: pd.DataFrame, x: str, y: str, by: str = "algo") -> pd.DataFrame:

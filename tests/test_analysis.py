@@ -240,6 +240,35 @@ def test_steps_to_threshold_keeps_a_run_that_never_reaches_it_as_censored(sweep:
         analysis.steps_to_threshold(analysis.load(sweep), -2.0, metric="length")
 
 
+def test_subset_keeps_the_chosen_runs_in_every_table(sweep: Path) -> None:
+    data = analysis.load(sweep)
+    for chosen in (data.runs["algo"] == "ddpg", ["elsewhere/ddpg-run"]):
+        ddpg = analysis.subset(data, chosen)
+        for table in (ddpg.runs, ddpg.scalars, ddpg.episodes):
+            assert set(table["run"]) == {"elsewhere/ddpg-run"}
+            assert list(table.index) == list(range(len(table)))
+        assert len(ddpg.episodes) == 4 and ddpg.root == data.root
+    assert analysis.subset(data, data.runs["seed"] < 0).episodes.empty
+
+
+def test_final_returns_average_the_episodes_ending_in_the_last_part_of_each_budget(
+        sweep: Path) -> None:
+    data = analysis.load(sweep)
+    # Eg-ac's budget is 200 steps: its last half holds the episodes ending at 108-122;
+    # DDPG's (400) ends no episode after step 200.
+    half = analysis.final_returns(data, 0.5).set_index("algo")["final_return"]
+    assert half["egac"] == pytest.approx(np.mean([-3.0, -2.0, -1.0, -1.0, -0.5]))
+    assert np.isnan(half["ddpg"])
+    most = analysis.final_returns(data, 0.75).set_index("algo")["final_return"]
+    assert most["egac"] == pytest.approx(np.mean(RETURNS_EGAC[1:]))  # steps > 50
+    assert most["ddpg"] == -20.0  # steps 150 and 200 of 400
+    curve = analysis.scalar_curve(data.scalars, "train/critic_loss")
+    tail = analysis.final_window(curve, data.runs, 0.5)
+    assert tail[tail["algo"] == "egac"]["value"].tolist() == pytest.approx([0.1])
+    with pytest.raises(ValueError, match="fraction"):
+        analysis.final_window(curve, data.runs, 0.0)
+
+
 def test_analysis_and_plots_import_without_torch_or_pyplot() -> None:
     code = ("import sys, egac.analysis, egac.plots; "
             "bad = [m for m in ('torch', 'matplotlib.pyplot') if m in sys.modules]; "
