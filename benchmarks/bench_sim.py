@@ -46,10 +46,8 @@ from __future__ import annotations
 
 import argparse
 import csv
-import datetime as _dt
 import json
 import os
-import platform
 import resource
 import statistics
 import subprocess
@@ -58,6 +56,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from egac import provenance
 
 DEFAULT_NUM_ENVS = (1, 64, 1024, 16384, 65536)
 SYNC_MAX_NUM_ENVS = 1024
@@ -113,16 +113,6 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 
 # ------------------------------------------------------------------ one configuration
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def _max_rss_mb() -> float:
     # ru_maxrss is KiB on Linux, bytes on macOS.
     scale = 1.0 if sys.platform == "darwin" else 1024.0
@@ -223,7 +213,7 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
         "num_envs": n,
         "mode": mode,
         "device": str(device),
-        "device_name": torch.cuda.get_device_name(device) if cuda else _cpu_model(),
+        "device_name": torch.cuda.get_device_name(device) if cuda else provenance.cpu_model(),
         "steps": steps,
         "warmup": warmup,
         "repeats": repeats,
@@ -242,28 +232,8 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
         "substeps": substeps,
         "check_finite": False,
         "isolated": bool(spec.get("isolated", False)),
-        "torch": torch.__version__,
-        "gymnasium": gymnasium.__version__,
-        "python": platform.python_version(),
-        "cpu_model": _cpu_model(),
-        "threads": torch.get_num_threads(),
-        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        **provenance.machine_info(),
     }
-
-
-def _git_state() -> str | None:
-    """Short commit of the checkout, ``+dirty`` where egac/ has uncommitted changes."""
-    root = Path(__file__).resolve().parents[1]
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root,
-                             capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "egac"], cwd=root,
-                               capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    if rev.returncode != 0:
-        return None
-    return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
 def _run_isolated(spec: dict[str, Any], timeout: float) -> dict[str, Any]:
@@ -362,7 +332,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         specs += [{"backend": "gym_sync", "num_envs": n, "mode": "eager", "device": device,
                    "steps": sync_steps, **common} for n in sync_sizes]
 
-    records, git = [], _git_state()
+    records, git = [], provenance.code_version()
     for spec in specs:
         print(f"... {spec['backend']} {spec['device']} {spec['mode']} "
               f"num_envs={spec['num_envs']}", file=sys.stderr, flush=True)

@@ -90,13 +90,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
-import datetime as _dt
 import importlib.util
 import itertools
 import json
 import math
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -105,6 +103,8 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
+
+from egac import provenance
 
 LIBRARIES = ("egac", "sb3")
 ALGOS = ("ddpg", "sac", "egac")
@@ -425,34 +425,6 @@ def steady_state(timers: dict[str, Timer], step_timer: Timer, n: int, first_time
     return out
 
 
-# ------------------------------------------------------------------------ machine info
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def machine_info() -> dict[str, Any]:
-    import gymnasium
-    import torch
-
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return {
-        "cpu_model": _cpu_model(),
-        "cores": cores,
-        "threads": torch.get_num_threads(),
-        "loadavg": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None,
-        "torch": torch.__version__,
-        "gymnasium": gymnasium.__version__,
-        "python": platform.python_version(),
-        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-    }
-
-
 def sb3_available() -> bool:
     return importlib.util.find_spec("stable_baselines3") is not None
 
@@ -688,25 +660,10 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
     else:
         rec = measure_egac(spec)
     rec.setdefault("kind", "throughput")
-    return {**rec, **machine_info(), "isolated": bool(spec.get("isolated", False))}
+    return {**rec, **provenance.machine_info(), "isolated": bool(spec.get("isolated", False))}
 
 
 # ------------------------------------------------------------------------ running
-def _git_state() -> str | None:
-    """Short commit of the checkout, ``+dirty`` where egac/ has uncommitted changes."""
-    root = Path(__file__).resolve().parents[1]
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root,
-                             capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "egac"], cwd=root,
-                               capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    if rev.returncode != 0:
-        return None
-    return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
-
-
 def _base(spec: dict[str, Any]) -> dict[str, Any]:
     """The identifying fields of a spec, for records that carry no measurement."""
     keys = ("library", "algo", "variant", "update", "num_envs", "utd", "kind")
@@ -866,7 +823,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         print(RECORD_TAG + json.dumps(measure(json.loads(args.worker))), flush=True)
         return []
     have_sb3 = sb3_available()
-    specs, git = make_specs(args), _git_state()
+    specs, git = make_specs(args), provenance.code_version()
     # Throughput configurations run in interleaved rounds, so that a burst of load from
     # other processes hits every contender alike; time-to-threshold runs once.
     plan = [(r, i) for r in range(args.rounds) for i, spec in enumerate(specs)

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from egac import analysis
+from egac import analysis, provenance
 
 
 def load_path(root: Path, algo: str, label: str) -> analysis.SweepData:
@@ -83,7 +83,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     per_run = analysis.steps_to_threshold(data, args.threshold)
     final = analysis.final_returns(data, args.final_fraction)
     out: dict[str, Any] = {"algo": args.algo, "threshold": args.threshold,
-                           "eager": str(args.eager), "compiled": str(args.compiled)}
+                           "eager": provenance.relative_path(args.eager),
+                           "compiled": provenance.relative_path(args.compiled)}
     out["steps"] = analysis.aggregate(per_run, "steps", reps=args.reps).to_dict("records")
     out["wall_time"] = analysis.aggregate(per_run, "wall_time", reps=args.reps).to_dict(
         "records")

@@ -35,7 +35,7 @@ from typing import Any
 
 import pandas as pd
 
-from egac import analysis
+from egac import analysis, provenance
 
 WINDOWS = (0, 1000, 2000, 3000, 4000, 6000, 10_000, 20_001)
 
@@ -94,8 +94,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     per_run["steps"] -= args.cutoff  # steps after the cutoff (the budget too, if censored)
     agg = analysis.aggregate(per_run, "steps", reps=args.reps)
     out: dict[str, Any] = {
-        "sweeps": [str(x) for x in args.sweeps], "by": args.by, "threshold": args.threshold,
-        "cutoff": args.cutoff,
+        "sweeps": [provenance.relative_path(x) for x in args.sweeps], "by": args.by,
+        "threshold": args.threshold, "cutoff": args.cutoff,
         "mean_return_by_window": {str(k): v for k, v in by_window.to_dict("index").items()},
         "steps_to_threshold_after_cutoff": agg.to_dict("records"),
     }

@@ -81,7 +81,6 @@ import itertools
 import json
 import math
 import os
-import platform
 import shlex
 import shutil
 import subprocess
@@ -97,13 +96,13 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from egac import analysis
+from egac import analysis, provenance
 
 BEGIN = "<!-- learning-efficiency:begin -->"
 END = "<!-- learning-efficiency:end -->"
 ABL_BEGIN = "<!-- learning-efficiency-ablations:begin -->"
 ABL_END = "<!-- learning-efficiency-ablations:end -->"
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = provenance.ROOT
 DEFAULT_RESULTS = ROOT / "benchmarks" / "RESULTS.md"
 DEFAULT_OUT = ROOT / "runs" / "learning_efficiency"
 ALGOS = ("ddpg", "sac", "egac")
@@ -591,7 +590,8 @@ def per_run_metrics(sweep_dir: Path, run_dirs: Sequence[Path], threshold: float,
     rows = []
     for r in data.runs.itertuples(index=False):
         path = Path(r.path).resolve()
-        row = {"run": r.run, "algo": r.algo, "seed": r.seed, "path": str(path),
+        row = {"run": r.run, "algo": r.algo, "seed": r.seed,
+               "path": provenance.relative_path(path),
                "censored": bool(table.at[r.run, "censored"]),
                "steps": table.at[r.run, "steps"], "wall_time": table.at[r.run, "wall_time"],
                "episodes": float(summary.at[r.run, "episodes"]),
@@ -951,44 +951,6 @@ def _plain(x: Any) -> Any:
     return x
 
 
-def code_version() -> str:
-    """The commit of this checkout, and whether the code differs from it (runs trained by
-    other code are not told apart by resuming: rerun into a fresh --out after changes)."""
-    def git(*a: str) -> str:
-        return subprocess.run(["git", "-C", str(ROOT), *a], capture_output=True, text=True,
-                              timeout=30).stdout.strip()
-
-    try:
-        commit = git("rev-parse", "--short", "HEAD")
-        # The code only: the results this script writes into benchmarks/ are not code.
-        dirty = git("status", "--porcelain", "--", "egac", "conf", "benchmarks/*.py")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown (no git)"
-    if not commit:
-        return "unknown (not a git checkout)"
-    return commit + (" with uncommitted changes" if dirty else "")
-
-
-def machine() -> str:
-    import torch
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
-    text = (f"{cpu}, {os.cpu_count()} cores" + (f" ({usable} usable)" if usable else "")
-            + f", {platform.system()} {platform.release()}, Python "
-              f"{platform.python_version()}, torch {torch.__version__}")
-    if torch.cuda.is_available():
-        text += f", CUDA {torch.cuda.get_device_name(0)}"
-    return text
-
-
 # ---------------------------------------------------------------------------------- CLI
 def _names(text: str) -> list[str]:
     return [x.strip() for x in text.split(",") if x.strip()]
@@ -1042,8 +1004,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
     if args.n_jobs is None:
-        args.n_jobs = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                       else os.cpu_count() or 1)
+        args.n_jobs = provenance.usable_cores()
     if args.n_jobs < 1:
         p.error(f"--n-jobs: must be >= 1, got {args.n_jobs}")
     # The script owns these keys; the same key twice would make a run's budget ambiguous.
@@ -1092,7 +1053,7 @@ def analyse(sweeps: list[Sweep], args: argparse.Namespace, thr: Mapping[str, Any
     all_rows = [cmp_runs.assign(sweep="compare", variant=cmp_runs["algo"])]
     for sweep in sweeps[1:]:
         runs = ablation_runs(sweep, compare)
-        label_of = {str(p.resolve()): v.label for (v, _), p in runs.items()}
+        label_of = {provenance.relative_path(p): v.label for (v, _), p in runs.items()}
         per_run = pd.concat([frames[sweep.name].assign(sweep=sweep.name),
                              cmp_runs.assign(sweep="compare")], ignore_index=True)
         per_run["variant"] = per_run["path"].map(label_of.get)
@@ -1127,31 +1088,26 @@ def analyse(sweeps: list[Sweep], args: argparse.Namespace, thr: Mapping[str, Any
 
     meta = {
         "command": shlex.join(["python", "benchmarks/learning_efficiency.py", *argv]),
-        "machine": machine(), "code": code_version(),
+        "machine": provenance.machine_summary(),
+        "code": provenance.code_version() or "unknown (not a git checkout)",
         "date": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "steps": args.steps, "seeds": args.seeds, "algos": args.algos,
         "ablations": args.ablations, "ablation_seeds": args.ablation_seeds,
         "n_jobs": args.n_jobs, "extra_overrides": args.extra_overrides,
         "eval_overrides": args.eval_overrides, "bootstrap_reps": args.bootstrap_reps,
-        "out": str(args.out),
+        "out": provenance.relative_path(args.out),
     }
-    comparison = {"meta": {**meta, "json": _display_path(args.json)}, "threshold": dict(thr),
+    comparison = {"meta": {**meta, "json": provenance.relative_path(args.json)},
+                  "threshold": dict(thr),
                   "algos": algo_stats, "ratios": ratios,
                   "claims": assess(algo_stats, ratio_map), "missing": missing_of(sweeps[:1]),
                   "runs": all_rows[0].to_dict("records")}
     ablation_rows = all_rows[1:] or [pd.DataFrame(columns=[*all_rows[0].columns, "ablation"])]
-    ablation = {"meta": {**meta, "json": _display_path(args.ablations_json)},
+    ablation = {"meta": {**meta, "json": provenance.relative_path(args.ablations_json)},
                 "threshold": dict(thr), "ablations": ablations,
                 "missing": missing_of(sweeps[1:]),
                 "runs": pd.concat(ablation_rows, ignore_index=True).to_dict("records")}
     return comparison, ablation
-
-
-def _display_path(p: Path) -> str:
-    try:
-        return p.relative_to(ROOT).as_posix()
-    except ValueError:
-        return str(p)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
