@@ -88,7 +88,6 @@ egac; without it the SB3 rows are marked absent and the egac part runs all the s
 from __future__ import annotations
 
 import argparse
-import contextlib
 import csv
 import importlib.util
 import itertools
@@ -432,8 +431,7 @@ def sb3_available() -> bool:
 # ------------------------------------------------------------------------ egac side
 def compose_config(spec: dict[str, Any], total_steps: int) -> Any:
     """The validated egac config of a spec, composed by Hydra as ``python -m egac.train``."""
-    from hydra import compose, initialize_config_module
-
+    from egac.compose import compose
     from egac.config import validate
 
     overrides = [
@@ -448,13 +446,10 @@ def compose_config(spec: dict[str, Any], total_steps: int) -> Any:
           if spec.get("learning_starts") is not None else []),
         *spec.get("set", ()),
     ]
-    with initialize_config_module("egac.conf", version_base="1.3"):
-        cfg = compose("config", overrides=overrides)
-        variant = variant_overrides(spec.get("variant", "paper"), spec["algo"],
-                                    list(cfg.algo.actor_hidden))
-        if variant:
-            cfg = compose("config", overrides=[*overrides, *variant])
-    return validate(cfg)
+    cfg = compose(overrides)
+    variant = variant_overrides(spec.get("variant", "paper"), spec["algo"],
+                                list(cfg.algo.actor_hidden))
+    return validate(compose([*overrides, *variant]) if variant else cfg)
 
 
 def variant_overrides(variant: str, algo: str, actor_hidden: Sequence[int]) -> list[str]:
@@ -533,39 +528,40 @@ def measure_egac(spec: dict[str, Any]) -> dict[str, Any]:
     return rec
 
 
-class _ThresholdReached(Exception):
-    pass
-
-
 def measure_threshold(spec: dict[str, Any]) -> dict[str, Any]:
     """Train until the training success rate reaches the threshold; wall time and steps."""
     import torch
 
-    from egac.trainer import Trainer
+    from egac.trainer import Callback, Trainer
+
+    class StopAtSuccessRate(Callback):
+        """Stops the run at the first log whose success rate reaches ``target`` over at
+        least ``min_eps`` episodes; ``hit`` holds when (from ``t_start``)."""
+
+        def __init__(self) -> None:
+            self.hit: dict[str, Any] = {}
+            self.t_start = 0.0
+
+        def on_log(self, trainer: Trainer, scalars: dict[str, float]) -> bool:
+            rate = scalars.get("rollout/success_rate")
+            if rate is not None and len(trainer.logger.window) >= min_eps and rate >= target:
+                self.hit.update(steps=trainer.global_step, success=rate,
+                                wall_s=time.perf_counter() - self.t_start)
+                return False
+            return True
 
     torch.set_num_threads(int(spec["threads"]))
     cfg = compose_config(spec, int(spec["max_steps"]))
     target, min_eps = float(spec["success_rate"]), int(spec["min_episodes"])
-    hit: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as run_dir:
-        tr = Trainer(cfg, run_dir)
-        logger, log_scalars = tr.logger, tr.logger.log_scalars
-        t_start = time.perf_counter()
-
-        def watch(step: int, scalars: dict[str, float]) -> None:
-            log_scalars(step, scalars)
-            rate = scalars.get("rollout/success_rate")
-            if rate is not None and len(logger.window) >= min_eps and rate >= target:
-                hit.update(steps=step, wall_s=time.perf_counter() - t_start, success=rate)
-                raise _ThresholdReached
-
-        logger.log_scalars = watch
-        # The trainer closes its logger on the way out of a stopped run too.
-        with contextlib.suppress(_ThresholdReached):
-            tr.train()
-        wall = time.perf_counter() - t_start
-        final = logger.rollout_stats().get("rollout/success_rate")
-        episodes = logger.episodes
+        watch = StopAtSuccessRate()
+        tr = Trainer(cfg, run_dir, [watch])
+        watch.t_start = time.perf_counter()  # the clock starts with training, not building
+        tr.train()
+        wall = time.perf_counter() - watch.t_start
+        final = tr.logger.rollout_stats().get("rollout/success_rate")
+        episodes = tr.logger.episodes
+    hit = watch.hit
     return {
         "library": "egac", "algo": spec["algo"], "variant": spec.get("variant", "paper"),
         "num_envs": int(spec["num_envs"]), "utd": float(spec["utd"]),

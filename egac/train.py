@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import hydra
@@ -25,20 +26,23 @@ from omegaconf import DictConfig
 
 from egac.checkpoint import CheckpointError
 from egac.config import ConfigError, resolve_threads, validate
-from egac.trainer import NonFiniteError, Trainer, TrainResult
+from egac.trainer import Callback, NonFiniteError, Trainer, TrainResult
 
 log = logging.getLogger("egac.train")
 
 
-def run(cfg: DictConfig, run_dir: str | Path) -> TrainResult:
-    """Validate ``cfg``, set torch's thread count, train into ``run_dir``."""
+def run(cfg: DictConfig, run_dir: str | Path, callbacks: Sequence[Callback] = ()
+        ) -> TrainResult:
+    """Validate ``cfg``, set torch's thread count, train into ``run_dir`` (``callbacks``:
+    see :class:`egac.trainer.Callback`)."""
     typed = validate(cfg)
     torch.set_num_threads(resolve_threads(typed.threads))
-    trainer = Trainer(typed, run_dir)
+    trainer = Trainer(typed, run_dir, callbacks)
     log.info("run dir %s | algo=%s device=%s threads=%d num_envs=%d", run_dir,
              typed.algo.name, trainer.device, torch.get_num_threads(), typed.env.num_envs)
     result = trainer.train()
-    log.info("done: %d steps, %d episodes, %d updates; checkpoint %s", result.global_step,
+    log.info("%s: %d steps, %d episodes, %d updates; checkpoint %s",
+             "stopped by a callback" if result.stopped_early else "done", result.global_step,
              result.episodes, result.updates, result.last_checkpoint)
     return result
 

@@ -22,6 +22,14 @@ fetched once per ``train.log_interval``. That is also when the losses and the le
 parameters are checked for NaN/inf (and again before every checkpoint), so a diverged run
 stops with a message and its last checkpoint is a good one.
 
+Callbacks (:class:`Callback`, in the Stable-Baselines3 manner) watch a run from outside:
+``on_step`` after each iteration (env step and its updates), ``on_log`` after each log
+write with the scalars written, ``on_checkpoint`` after each checkpoint with its path. One
+that returns ``False`` stops the run cleanly: the trainer writes a checkpoint at that step
+(which ``resume=`` continues like any other) and the :class:`TrainResult` says
+``stopped_early``. Without callbacks the loop does no more than before; with them, what a
+callback reads (a tensor's value, say) is its own cost.
+
 Seeding: ``seed`` seeds python, numpy and torch's global RNG (which dropout draws from),
 the env, the learner's generator and (with a derived seed) the buffer's. All of them go
 into checkpoints, so on CPU a run resumed at step k continues exactly like the run that was
@@ -34,6 +42,7 @@ from __future__ import annotations
 import logging
 import random
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -82,6 +91,34 @@ class TrainResult:
     last_checkpoint: Path | None
     stats: dict[str, float]
     """The final ``rollout/*`` means."""
+    stopped_early: bool = False
+    """A callback stopped the run before ``train.total_steps``."""
+
+
+class Callback:
+    """Hooks into :meth:`Trainer.train` (the names and meaning of Stable-Baselines3's).
+
+    Each hook may return ``False`` to stop the run (a final checkpoint is written at that
+    step); ``None`` or ``True`` lets it go on. The trainer is passed in, so a hook reads
+    ``trainer.global_step``, ``trainer.learner``, ``trainer.logger`` as it needs.
+    """
+
+    def on_step(self, trainer: Trainer) -> bool | None:
+        """After every iteration: ``num_envs`` env steps and their updates."""
+        return None
+
+    def on_log(self, trainer: Trainer, scalars: dict[str, float]) -> bool | None:
+        """After every log write (each ``train.log_interval`` and at the end), with the
+        scalars just written (``rollout/*``, ``train/*``, ``time/*``)."""
+        return None
+
+    def on_checkpoint(self, trainer: Trainer, path: Path) -> bool | None:
+        """After every checkpoint written (the final one too), with its path."""
+        return None
+
+
+def _stops(answers: Sequence[bool | None]) -> bool:
+    return any(a is False for a in answers)
 
 
 def derive_seed(seed: int, stream: int) -> int:
@@ -154,11 +191,14 @@ class Trainer:
     Args:
         cfg: the validated config (:func:`egac.config.validate`).
         run_dir: where events, ``episodes.csv`` and ``checkpoints/`` go (Hydra's run dir).
+        callbacks: :class:`Callback` s called in this order at each hook.
     """
 
-    def __init__(self, cfg: Config, run_dir: str | Path) -> None:
+    def __init__(self, cfg: Config, run_dir: str | Path,
+                 callbacks: Sequence[Callback] = ()) -> None:
         self.cfg = cfg
         self.run_dir = Path(run_dir)
+        self.callbacks = list(callbacks)
         # A checkpoint is read and checked in full before anything is written, so a failed
         # start leaves no trace in the run directory.
         ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
@@ -303,7 +343,7 @@ class Trainer:
             self._stop(f"non-finite values in {bad}")
         return means
 
-    def _log(self, bar: tqdm, t_start: float, step_start: int) -> None:
+    def _log(self, bar: tqdm, t_start: float, step_start: int) -> dict[str, float]:
         means = self._check_finite()
         self._acc, self._acc_count = {}, 0
         self.logger.flush_episodes()
@@ -326,10 +366,17 @@ class Trainer:
         if "rollout/ep_rew_mean" in scalars:
             bar.set_postfix(ret=f"{scalars['rollout/ep_rew_mean']:.2f}",
                             success=f"{scalars['rollout/success_rate']:.2f}", refresh=False)
+        return scalars
+
+    def _checkpoint(self) -> bool:
+        """:meth:`save`, then the callbacks' ``on_checkpoint``; True if one says stop."""
+        path = self.save()
+        return _stops([c.on_checkpoint(self, path) for c in self.callbacks])
 
     # ------------------------------------------------------------------ the loop
     def train(self) -> TrainResult:
-        """Run until ``train.total_steps``; checkpoints at intervals and at the end."""
+        """Run until ``train.total_steps`` or a callback stops it; checkpoints at intervals
+        and at the end."""
         tc, env, buffer, learner = self.cfg.train, self.env, self.buffer, self.learner
         total, n = tc.total_steps, env.num_envs
         log_every, ckpt_every = tc.log_interval, tc.checkpoint_interval
@@ -338,6 +385,8 @@ class Trainer:
         # Optional learner hook: reward shaping before storage (Eg-ac's HRLP). Episode
         # returns in the logs stay the env's own Eq. 35 returns, comparable across learners.
         transform_reward = getattr(learner, "transform_reward", None)
+        callbacks = self.callbacks
+        stop = False
         step_start, t_start = self.global_step, time.perf_counter()
         obs = self.obs
         bar = tqdm(total=total, initial=self.global_step, unit="step", dynamic_ncols=True,
@@ -372,13 +421,24 @@ class Trainer:
                     self.updates += k
 
                 bar.update(n)
+                if callbacks:
+                    stop = _stops([c.on_step(self) for c in callbacks])
                 if step // log_every > prev // log_every or step >= total:
-                    self._log(bar, t_start, step_start)
+                    scalars = self._log(bar, t_start, step_start)
+                    if callbacks:
+                        stop |= _stops([c.on_log(self, scalars) for c in callbacks])
                 if ckpt_every and step // ckpt_every > prev // ckpt_every and step < total:
-                    self.save()
-            self.save()
+                    stop |= self._checkpoint()
+                    if stop:
+                        break  # the checkpoint just written is the final one
+                if stop:
+                    self._checkpoint()
+                    break
+            else:
+                self._checkpoint()
         finally:
             bar.close()
             self.logger.close()
         return TrainResult(self.run_dir, self.global_step, self.logger.episodes, self.updates,
-                           self.last_checkpoint, self.logger.rollout_stats())
+                           self.last_checkpoint, self.logger.rollout_stats(),
+                           stopped_early=stop and self.global_step < total)

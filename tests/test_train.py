@@ -23,7 +23,7 @@ from egac.checkpoint import (
 from egac.compose import compose_config
 from egac.config import ConfigError
 from egac.logger import EPISODE_COLUMNS
-from egac.trainer import NonFiniteError, Trainer
+from egac.trainer import Callback, NonFiniteError, Trainer
 
 # Small networks and short episodes: a run of a few hundred steps finishes episodes,
 # updates, logs and checkpoints in a few seconds on one core.
@@ -247,6 +247,57 @@ def test_resume_into_its_own_run_dir_continues_the_tables(ddpg_run: Path, tmp_pa
     full, continued = scalars(ddpg_run), scalars(run)
     for tag in SB3_TAGS - {"time/fps"}:
         assert continued[tag] == full[tag], tag
+
+
+class StopAt(Callback):
+    """Stops the run at ``step``; records what the other hooks saw."""
+
+    def __init__(self, step: int | None = None) -> None:
+        self.step, self.logs, self.checkpoints = step, [], []
+        self.steps_seen = 0
+
+    def on_step(self, trainer: Trainer) -> bool | None:
+        self.steps_seen += 1
+        return self.step is None or trainer.global_step < self.step
+
+    def on_log(self, trainer: Trainer, scalars: dict[str, float]) -> None:
+        self.logs.append((trainer.global_step, dict(scalars)))
+
+    def on_checkpoint(self, trainer: Trainer, path: Path) -> None:
+        assert path.is_file()
+        self.checkpoints.append(path.name)
+
+
+def test_callbacks_see_logs_and_checkpoints_of_a_whole_run(tmp_path: Path) -> None:
+    watch = StopAt()
+    result = Trainer(compose_config(["+algo=ddpg", *RESUME]), tmp_path, [watch]).train()
+    assert not result.stopped_early and result.global_step == 400
+    assert watch.steps_seen == 200  # two envs: 200 iterations of 2 steps
+    assert [s for s, _ in watch.logs] == list(range(50, 401, 50))
+    assert watch.logs[-1][1]["time/episodes"] == result.episodes
+    assert SB3_TAGS - {"train/actor_loss"} <= watch.logs[-1][1].keys()
+    assert watch.checkpoints == ["step_000000200.pt", "step_000000400.pt"]
+
+
+def test_a_callback_stops_with_a_checkpoint_that_resume_continues(ddpg_run: Path,
+                                                                   tmp_path: Path) -> None:
+    """Stopped at step 120 (no log or checkpoint step), then resumed to 400: the same run as
+    the uninterrupted one."""
+    stop = StopAt(120)
+    result = Trainer(compose_config(["+algo=ddpg", *RESUME]), tmp_path, [stop]).train()
+    assert result.stopped_early and result.global_step == 120
+    assert result.last_checkpoint == tmp_path / "checkpoints" / "step_000000120.pt"
+    assert stop.checkpoints == ["step_000000120.pt"] and stop.logs[-1][0] == 100
+    resumed = Trainer(compose_config(["+algo=ddpg", *RESUME,
+                                      f"resume={result.last_checkpoint}"]), tmp_path).train()
+    assert not resumed.stopped_early and resumed.global_step == 400
+    end_a = load_checkpoint(ddpg_run / "checkpoints" / "step_000000400.pt")["state"]
+    end_b = load_checkpoint(resumed.last_checkpoint)["state"]
+    for k, v in end_a["learner"]["actor"].items():
+        assert torch.equal(v, end_b["learner"]["actor"][k]), k
+    a = pd.read_csv(ddpg_run / "episodes.csv").drop(columns="wall_time")
+    b = pd.read_csv(tmp_path / "episodes.csv").drop(columns="wall_time")
+    pd.testing.assert_frame_equal(a, b)
 
 
 def test_missing_truncated_and_mismatched_checkpoints(ddpg_run: Path, tmp_path: Path) -> None:
