@@ -45,24 +45,20 @@ that the OS has descheduled, and on 2 shared cores that made a compiled 1024-env
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import os
 import resource
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from egac import provenance
+from egac import profiling, provenance
 
 DEFAULT_NUM_ENVS = (1, 64, 1024, 16384, 65536)
 SYNC_MAX_NUM_ENVS = 1024
 ACTION_POOL = 8
-RECORD_TAG = "BENCH_RECORD "
 
 
 def _ints(text: str) -> list[int]:
@@ -236,27 +232,6 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _run_isolated(spec: dict[str, Any], timeout: float) -> dict[str, Any]:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)]
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                              env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    except subprocess.TimeoutExpired:
-        return {**spec, "error": f"timed out after {timeout:.0f} s"}
-    for line in reversed(proc.stdout.splitlines()):
-        if line.startswith(RECORD_TAG):
-            return json.loads(line[len(RECORD_TAG):])
-    tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
-    return {**spec, "error": f"exit {proc.returncode}: " + " | ".join(tail)}
-
-
-def _run_here(spec: dict[str, Any]) -> dict[str, Any]:
-    try:
-        return measure(spec)
-    except Exception as e:  # one failing size (out of memory, say) must not lose the rest
-        return {**spec, "error": f"{type(e).__name__}: {e}"}
-
-
 # ------------------------------------------------------------------------- reporting
 def _fmt(x: Any, spec: str) -> str:
     return "-" if x is None else format(x, spec)
@@ -292,21 +267,11 @@ def format_table(records: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _write_csv(path: Path, records: list[dict[str, Any]]) -> None:
-    fields: list[str] = []
-    for r in records:
-        fields += [k for k in r if k not in fields]
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        w.writerows(records)
-
-
 def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     """Run the benchmark (CLI arguments as a list) and return its records."""
     args = parse_args(argv)
     if args.worker is not None:
-        print(RECORD_TAG + json.dumps(measure(json.loads(args.worker))), flush=True)
+        profiling.print_record(measure(json.loads(args.worker)))
         return []
 
     import torch
@@ -336,7 +301,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     for spec in specs:
         print(f"... {spec['backend']} {spec['device']} {spec['mode']} "
               f"num_envs={spec['num_envs']}", file=sys.stderr, flush=True)
-        rec = _run_isolated(spec, args.timeout) if args.isolate else _run_here(spec)
+        rec = (profiling.run_isolated(__file__, spec, args.timeout, spec) if args.isolate
+               else profiling.run_here(measure, spec, spec))
         records.append({**rec, "git": git})
         if args.json:  # written as it goes, so a long run that is stopped keeps its results
             args.json.write_text(json.dumps(records, indent=2) + "\n")
@@ -344,7 +310,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     if args.json:
         args.json.write_text(json.dumps(records, indent=2) + "\n")
     if args.csv:
-        _write_csv(args.csv, records)
+        profiling.write_csv(args.csv, records)
     return records
 
 

@@ -88,22 +88,21 @@ egac; without it the SB3 rows are marked absent and the egac part runs all the s
 from __future__ import annotations
 
 import argparse
-import csv
 import importlib.util
 import itertools
 import json
 import math
-import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from egac import provenance
+from egac import profiling, provenance
+from egac.flops import critic_layers, critic_shape, gemm_flops, shape, update_gemms
+from egac.profiling import Timer, gemm_list_ms, gemm_rate, median_chunks, steady_state
 
 LIBRARIES = ("egac", "sb3")
 ALGOS = ("ddpg", "sac", "egac")
@@ -120,7 +119,6 @@ critic with the actor's hidden widths, as SB3's ``net_arch`` gives both, no drop
 PAPER_DROPOUT = {"ddpg": 0.5, "egac": 0.5, "sac": 0.0}
 """"Ignoring half of the feature detectors" (Section 3.2); SB3's SAC, the paper's SAC
 baseline, has no dropout."""
-RECORD_TAG = "BENCH_RECORD "
 SB3_MISSING = ("stable-baselines3 is not installed (pip install stable-baselines3, or "
                "pip install -e .[bench])")
 
@@ -230,200 +228,6 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     return args
 
 
-# ------------------------------------------------------------------------ FLOP floor
-Gemm = tuple[int, int, int]
-"""``(m, k, n)``: an (m, k) × (k, n) matrix product, 2·m·k·n FLOPs."""
-
-
-def _chain(dims: Sequence[int]) -> list[tuple[int, int]]:
-    return list(itertools.pairwise(dims))
-
-
-def _forward(batch: int, layers: Sequence[tuple[int, int]]) -> list[Gemm]:
-    return [(batch, i, o) for i, o in layers]
-
-
-def _weight_grads(batch: int, layers: Sequence[tuple[int, int]]) -> list[Gemm]:
-    return [(o, batch, i) for i, o in layers]
-
-
-def _input_grads(batch: int, layers: Sequence[tuple[int, int]], first: bool) -> list[Gemm]:
-    """Gradients w.r.t. each layer's input, the first layer's only if ``first``."""
-    return [(batch, o, i) for j, (i, o) in enumerate(layers) if first or j > 0]
-
-
-def critic_layers(obs_dim: int, act_dim: int, state: Sequence[int], action: Sequence[int],
-                  joint: Sequence[int]) -> dict[str, list[tuple[int, int]]]:
-    """egac's critic (Fig. 5) as layer lists; empty branches give SB3's flat critic."""
-    s_out = state[-1] if state else obs_dim
-    a_out = action[-1] if action else act_dim
-    return {"state": _chain([obs_dim, *state]), "action": _chain([act_dim, *action]),
-            "joint": _chain([s_out + a_out, *joint, 1])}
-
-
-def _critic_forward(b: int, c: dict) -> list[Gemm]:
-    return _forward(b, c["state"]) + _forward(b, c["action"]) + _forward(b, c["joint"])
-
-
-def _critic_loss_backward(b: int, c: dict) -> list[Gemm]:
-    """Critic-loss backward: every weight; inputs only where a branch below needs them."""
-    branches = bool(c["state"]) or bool(c["action"])
-    out = []
-    for part in ("state", "action", "joint"):
-        out += _weight_grads(b, c[part])
-    out += _input_grads(b, c["joint"], first=branches)
-    out += _input_grads(b, c["state"], first=False)
-    out += _input_grads(b, c["action"], first=False)
-    return out
-
-
-def _critic_action_backward(b: int, c: dict) -> list[Gemm]:
-    """Actor-loss backward through a critic: input gradients along the action path only
-    (the critic's weights are not updated there; the state branch has no part in it)."""
-    return _input_grads(b, c["joint"], first=True) + _input_grads(b, c["action"], first=True)
-
-
-def update_gemms(algo: str, obs_dim: int, act_dim: int, actor_hidden: Sequence[int],
-                 critic: dict[str, list[tuple[int, int]]], batch: int) -> list[Gemm]:
-    """The matrix products of one update of ``algo`` (``ddpg``/``egac`` or ``sac``)."""
-    trunk = _chain([obs_dim, *actor_hidden])
-    width = actor_hidden[-1] if actor_hidden else obs_dim
-    if algo in ("ddpg", "egac"):
-        actor = [*trunk, (width, act_dim)]
-        target = _forward(batch, actor) + _critic_forward(batch, critic)
-        q_loss = _critic_forward(batch, critic) + _critic_loss_backward(batch, critic)
-        pi_loss = (_forward(batch, actor) + _critic_forward(batch, critic)
-                   + _critic_action_backward(batch, critic)
-                   + _weight_grads(batch, actor) + _input_grads(batch, actor, first=False))
-        return target + q_loss + pi_loss
-    if algo == "sac":
-        # Mean and log-std heads; a' ~ π(s') for the target comes from the online policy.
-        heads = [(width, act_dim), (width, act_dim)]
-        actor_fwd = _forward(batch, [*trunk, *heads])
-        target = actor_fwd + 2 * _critic_forward(batch, critic)
-        q_loss = 2 * (_critic_forward(batch, critic) + _critic_loss_backward(batch, critic))
-        heads_back = _weight_grads(batch, heads) + [(batch, act_dim, width)] * 2
-        pi_loss = (actor_fwd + 2 * (_critic_forward(batch, critic)
-                                    + _critic_action_backward(batch, critic))
-                   + heads_back + _weight_grads(batch, trunk)
-                   + _input_grads(batch, trunk, first=False))
-        return target + q_loss + pi_loss
-    raise ValueError(f"algo: unknown {algo!r}")
-
-
-def gemm_flops(gemms: Sequence[Gemm]) -> int:
-    return sum(2 * m * k * n for m, k, n in gemms)
-
-
-def _shape(dims: Sequence[int]) -> str:
-    return "-".join(str(d) for d in dims)
-
-
-def critic_shape(obs_dim: int, act_dim: int, state: Sequence[int], action: Sequence[int],
-                 joint: Sequence[int], twin: bool) -> str:
-    c = critic_layers(obs_dim, act_dim, state, action, joint)
-    joint_dims = [c["joint"][0][0], *joint, 1]
-    text = (_shape(joint_dims) if not state and not action else
-            f"s:{_shape([obs_dim, *state])}|a:{_shape([act_dim, *action])}|j:{_shape(joint_dims)}")
-    return f"2x[{text}]" if twin else text
-
-
-# ------------------------------------------------------------------------ timing helpers
-def _median_chunks(f: Callable[[], Any], calls: int, repeats: int) -> float:
-    """Median seconds per call of ``f`` over ``repeats`` chunks of ``calls`` calls."""
-    f()
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        for _ in range(calls):
-            f()
-        out.append((time.perf_counter() - t) / calls)
-    return statistics.median(out)
-
-
-def gemm_rate(batch: int, width: int = 256, repeats: int = 5) -> float:
-    """GFLOP/s of a (batch, width) × (width, width) product on this thread."""
-    import torch
-
-    x, w = torch.randn(batch, width), torch.randn(width, width)
-    s = _median_chunks(lambda: torch.mm(x, w), 200, repeats)
-    return 2 * batch * width * width / s / 1e9
-
-
-def gemm_list_ms(gemms: Sequence[Gemm], repeats: int = 9) -> float:
-    """Milliseconds to run ``gemms`` one after the other (fresh operands, made once)."""
-    import torch
-
-    ops = [(torch.randn(m, k), torch.randn(k, n)) for m, k, n in gemms]
-
-    def run() -> None:
-        for a, b in ops:
-            torch.mm(a, b)
-
-    return 1e3 * _median_chunks(run, 10, repeats)
-
-
-class Timer:
-    """Wraps a bound method as an instance attribute; records (start, seconds) per call."""
-
-    def __init__(self, obj: Any, name: str) -> None:
-        self.calls: list[tuple[float, float]] = []
-        self._f = getattr(obj, name)
-        setattr(obj, name, self)
-
-    def __call__(self, *args: Any, **kwargs: Any) -> Any:
-        t = time.perf_counter()
-        out = self._f(*args, **kwargs)
-        self.calls.append((t, time.perf_counter() - t))
-        return out
-
-    def within(self, t0: float, t1: float) -> list[float]:
-        return [d for t, d in self.calls if t0 <= t < t1]
-
-    def before(self, t0: float) -> list[float]:
-        return [d for t, d in self.calls if t < t0]
-
-
-def steady_state(timers: dict[str, Timer], step_timer: Timer, n: int, first_timed: int,
-                 repeats: int) -> dict[str, Any]:
-    """Steps/s and the breakdown over the iterations from ``first_timed`` on.
-
-    ``step_timer``'s call starts delimit iterations; its last call only closes the window.
-    """
-    starts = [t for t, _ in step_timer.calls]
-    timed = len(starts) - 1 - first_timed
-    chunk = timed // repeats
-    if chunk < 1:
-        raise RuntimeError(f"only {timed} timed iterations for {repeats} chunks")
-    bounds = [starts[first_timed + r * chunk] for r in range(repeats + 1)]
-    chunk_s = [(b - a) / chunk for a, b in itertools.pairwise(bounds)]
-    t0, t1 = bounds[0], bounds[-1]
-    iters = chunk * repeats
-    iter_s = statistics.median(chunk_s)
-    out: dict[str, Any] = {
-        "steps_per_s": n / iter_s,
-        "steps_per_s_best": n / min(chunk_s),
-        "steps_per_s_worst": n / max(chunk_s),
-        "step_ms": 1e3 * iter_s / n,
-        "timed_steps": iters * n,
-    }
-    # Component times per env step, scaled from the window's mean to its median chunk.
-    scale = iter_s / ((t1 - t0) / iters)
-    parts = 0.0
-    one_off = 0.0
-    for name, timer in timers.items():
-        inside = timer.within(t0, t1)
-        per_step = 1e3 * sum(inside) / iters / n * scale
-        out[f"{name}_ms"] = per_step
-        parts += per_step
-        if inside:
-            med = statistics.median(inside)
-            one_off += sum(max(d - med, 0.0) for d in timer.before(t0))
-    out["other_ms"] = max(out["step_ms"] - parts, 0.0)
-    out["compile_s"] = one_off
-    return out
-
-
 def sb3_available() -> bool:
     return importlib.util.find_spec("stable_baselines3") is not None
 
@@ -463,7 +267,7 @@ def _egac_shapes(cfg: Any, obs_dim: int, act_dim: int) -> tuple[dict, list[int],
     a = cfg.algo
     critic = critic_layers(obs_dim, act_dim, a.critic_state_hidden, a.critic_action_hidden,
                            a.critic_joint_hidden)
-    actor = _shape([obs_dim, *a.actor_hidden, act_dim])
+    actor = shape([obs_dim, *a.actor_hidden, act_dim])
     twin = cfg.algo.name == "sac"
     return critic, list(a.actor_hidden), actor, critic_shape(
         obs_dim, act_dim, a.critic_state_hidden, a.critic_action_hidden,
@@ -496,8 +300,8 @@ def measure_egac(spec: dict[str, Any]) -> dict[str, Any]:
         updates = timers["update"].within(t0, math.inf)
         obs1 = tr.obs[:1].clone()
         step = tr.global_step
-        act1_s = _median_chunks(lambda: learner.act(obs1, step, explore=False), 200, repeats)
-        act1_explore_s = _median_chunks(lambda: learner.act(obs1, step), 200, repeats)
+        act1_s = median_chunks(lambda: learner.act(obs1, step, explore=False), 200, repeats)
+        act1_explore_s = median_chunks(lambda: learner.act(obs1, step), 200, repeats)
     rate_after = gemm_rate(cfg.algo.batch_size)
     rate = statistics.median([rate_before, rate_after])
     critic, actor_hidden, actor_s, critic_s = _egac_shapes(cfg, env.obs_dim, env.act_dim)
@@ -623,7 +427,7 @@ def measure_sb3(spec: dict[str, Any]) -> dict[str, Any]:
     t0 = timers["env"].calls[first_timed][0]
     updates = timers["update"].within(t0, math.inf)
     obs1 = env.observation_space.sample()
-    act1_s = _median_chunks(lambda: model.predict(obs1, deterministic=True), 200, repeats)
+    act1_s = median_chunks(lambda: model.predict(obs1, deterministic=True), 200, repeats)
     rate_after = gemm_rate(a.batch_size)
     rate = statistics.median([rate_before, rate_after])
     obs_dim = env.observation_space.shape[0]
@@ -635,7 +439,7 @@ def measure_sb3(spec: dict[str, Any]) -> dict[str, Any]:
     rec.update(
         library="sb3", algo=spec["algo"], variant="sb3", num_envs=1, utd=1.0,
         batch_size=a.batch_size, learning_starts=a.learning_starts,
-        env_compile=bool(spec["env_compile"]), actor=_shape([obs_dim, *arch, act_dim]),
+        env_compile=bool(spec["env_compile"]), actor=shape([obs_dim, *arch, act_dim]),
         critic=critic_shape(obs_dim, act_dim, [], [], arch, spec["algo"] == "sac"),
         dropout=0.0, update_call_ms=update_call_ms, updates_timed=len(updates),
         update_mflop=flops / 1e6, gemm_gflops=rate, gemm_gflops_before=rate_before,
@@ -666,26 +470,9 @@ def _base(spec: dict[str, Any]) -> dict[str, Any]:
     return {k: spec.get(k) for k in keys}
 
 
-def _run_isolated(spec: dict[str, Any], timeout: float) -> dict[str, Any]:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)]
-    env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS=str(spec["threads"]))
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
-    except subprocess.TimeoutExpired:
-        return {**_base(spec), "steps_per_s": None, "error": f"timed out after {timeout:.0f} s"}
-    for line in reversed(proc.stdout.splitlines()):
-        if line.startswith(RECORD_TAG):
-            return json.loads(line[len(RECORD_TAG):])
-    tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
-    return {**_base(spec), "steps_per_s": None,
-            "error": f"exit {proc.returncode}: " + " | ".join(tail)}
-
-
-def _run_here(spec: dict[str, Any]) -> dict[str, Any]:
-    try:
-        return measure(spec)
-    except Exception as e:  # one failing configuration must not lose the rest
-        return {**_base(spec), "steps_per_s": None, "error": f"{type(e).__name__}: {e}"}
+def failed(spec: dict[str, Any]) -> dict[str, Any]:
+    """The record of a configuration that did not measure (an ``error`` goes with it)."""
+    return {**_base(spec), "steps_per_s": None}
 
 
 def make_specs(args: argparse.Namespace) -> list[dict[str, Any]]:
@@ -789,17 +576,6 @@ def format_table(records: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _write_csv(path: Path, records: list[dict[str, Any]]) -> None:
-    fields: list[str] = []
-    for r in records:
-        fields += [k for k in r if k not in fields]
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        w.writerows({k: json.dumps(v) if isinstance(v, list) else v for k, v in r.items()}
-                    for r in records)
-
-
 def median_round(rounds: list[dict[str, Any]]) -> dict[str, Any]:
     """The round with the median ``steps_per_s`` (the lower middle for an even count),
     with every round's figure beside it; a configuration's first record if none ran."""
@@ -816,7 +592,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     """Run the benchmark (CLI arguments as a list) and return its records."""
     args = parse_args(argv)
     if args.worker is not None:
-        print(RECORD_TAG + json.dumps(measure(json.loads(args.worker))), flush=True)
+        profiling.print_record(measure(json.loads(args.worker)))
         return []
     have_sb3 = sb3_available()
     specs, git = make_specs(args), provenance.code_version()
@@ -835,9 +611,10 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         if spec["library"] == "sb3" and not have_sb3:
             rec = {**_base(spec), "steps_per_s": None, "absent": SB3_MISSING}
         elif args.isolate:
-            rec = _run_isolated(spec, args.timeout)
+            rec = profiling.run_isolated(__file__, spec, args.timeout, failed(spec),
+                                         {"OMP_NUM_THREADS": str(spec["threads"])})
         else:
-            rec = _run_here(spec)
+            rec = profiling.run_here(measure, spec, failed(spec))
         runs[i].append({**rec, "git": git})
         records = [median_round(runs[j]) for j in range(len(specs)) if runs[j]]
         if args.json:  # written as it goes, so a long run that is stopped keeps its results
@@ -846,7 +623,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     if args.json:
         args.json.write_text(json.dumps(records, indent=2) + "\n")
     if args.csv:
-        _write_csv(args.csv, records)
+        profiling.write_csv(args.csv, records)
     return records
 
 
