@@ -97,6 +97,8 @@ import pandas as pd
 import yaml
 
 from egac import analysis, provenance
+from egac.report import json_safe, markdown_table
+from egac.report import write_section as report_section
 
 BEGIN = "<!-- learning-efficiency:begin -->"
 END = "<!-- learning-efficiency:end -->"
@@ -110,8 +112,7 @@ EXPERIMENTS = ("exp1", "exp2")
 REFERENCE_SEED = 10_007
 """Env seed of the random / encourager reference episodes: unlike any training seed."""
 REFERENCE_ENVS = 128
-APPROX_BAND = 1.25
-""""≈ p" reproduces when the interval lies inside [p / APPROX_BAND, APPROX_BAND · p]."""
+APPROX_BAND = analysis.APPROX_BAND
 TAIL = 0.1
 """The final critic loss level and the final episode return: means over the last 10% of the
 budget (the return of episodes that end there: every Eg-ac variant acts alone by then)."""
@@ -693,34 +694,14 @@ CLAIMS = (
 
 
 def verdict(rule: str, value: float, est: Mapping[str, Any] | None) -> str:
-    """The "reproduces?" entry from an estimate's interval (module docstring)."""
-    if est is None or not all(np.isfinite([est["ci_low"], est["ci_high"]])):
-        return "n/a (no runs)"
-    lo, hi = est["ci_low"], est["ci_high"]
-    # Censoring: a lower-bound numerator cannot support "below", a lower-bound
-    # denominator cannot support "not below" (and the reverse for "above").
-    num_lb = bool(est.get("censored_in_iqm_numerator", est.get("censored_in_iqm", False)))
-    den_lb = bool(est.get("censored_in_iqm_denominator", False))
-    if rule == "below":
-        if hi < value:
-            return "inconclusive (censored)" if num_lb else "yes"
-        if lo >= value:
-            return "inconclusive (censored)" if den_lb else "no"
-        return "inconclusive"
-    if rule == "above":
-        if lo > value:
-            return "inconclusive (censored)" if den_lb else "yes"
-        if hi <= value:
-            return "inconclusive (censored)" if num_lb else "no"
-        return "inconclusive"
-    if rule == "approx":
-        band_lo, band_hi = value / APPROX_BAND, value * APPROX_BAND
-        if band_lo <= lo and hi <= band_hi:
-            return "inconclusive (censored)" if num_lb or den_lb else "yes"
-        if hi < band_lo or lo > band_hi:
-            return "inconclusive (censored)" if num_lb or den_lb else "no"
-        return "inconclusive"
-    raise ValueError(f"unknown rule {rule!r}")
+    """The "reproduces?" entry (:func:`egac.analysis.verdict`, module docstring)."""
+    return analysis.verdict(rule, value, est, APPROX_BAND)
+
+
+def write_section(path: Path, section: str, begin: str = BEGIN, end_marker: str = END
+                  ) -> None:
+    """:func:`egac.report.write_section`, the comparison's markers by default."""
+    report_section(path, section, begin, end_marker)
 
 
 def assess(stats: Mapping[str, Mapping[str, dict]],
@@ -776,20 +757,10 @@ def _fmt_est(est: Mapping[str, Any] | None, kind: str) -> str:
     return "; ".join([text, *notes])
 
 
-def _table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
-    def esc(s: str) -> str:
-        return str(s).replace("|", "\\|")
-
-    lines = ["| " + " | ".join(map(esc, header)) + " |",
-             "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(map(esc, r)) + " |" for r in rows]
-    return lines
-
-
 def _header(meta: Mapping[str, Any], thr: Mapping[str, Any], budget: str) -> list[str]:
     """The table every section opens with: how its runs were made and what "learned" is."""
     L: list[str] = []
-    L += _table(["", ""], [
+    L += markdown_table(["", ""], [
         ["command", f"`{meta['command']}`"],
         ["machine", meta["machine"]],
         ["code", f"egac {meta['code']}"],
@@ -838,7 +809,7 @@ def render(report: Mapping[str, Any]) -> str:
     L += _header(meta, thr, f"{_seeds(meta['seeds'])} per algorithm")
     L += _missing(report["missing"])
     L += ["", "### The paper's claims", ""]
-    L += _table(["claim", "paper", "egac", "reproduces?"],
+    L += markdown_table(["claim", "paper", "egac", "reproduces?"],
                 [[c["claim"], c["paper"], c["egac"], c["reproduces"]]
                  for c in report["claims"]])
     L += ["", "\"reproduces?\" is computed from the 95% intervals: \"≤ x\" / \"< x\" is *yes* "
@@ -859,7 +830,7 @@ def render(report: Mapping[str, Any]) -> str:
     track_cols = ["exp1_mean_error", "exp1_steady_state_error", "exp2_mean_error",
                   "exp2_steady_state_error"]
     for cols in (learn_cols, track_cols):
-        L += _table(["algo", "runs", *(METRICS[c][0] for c in cols)],
+        L += markdown_table(["algo", "runs", *(METRICS[c][0] for c in cols)],
                     [[a, str(max((s.get("runs", 0) for s in algos[a].values()), default=0)),
                       *(_fmt_est(algos[a].get(c), METRICS[c][1]) for c in cols)]
                      for a in order])
@@ -869,7 +840,7 @@ def render(report: Mapping[str, Any]) -> str:
     dens = [d for d in ("ddpg", "sac") if any(r["denominator"] == d for r in ratios)]
     if dens:
         L += ["### Ratios", ""]
-        L += _table(["quantity", *(f"Eg-ac / {d.upper()}" for d in dens)],
+        L += markdown_table(["quantity", *(f"Eg-ac / {d.upper()}" for d in dens)],
                     [[METRICS[m][0], *(_fmt_est(_ratio_row(ratios, m, d), "ratio")
                                        for d in dens)]
                      for m in RATIO_METRICS])
@@ -906,7 +877,7 @@ def render_ablations(report: Mapping[str, Any]) -> str:
                              None if v["ratio_to_paper"] is None else
                              {**v["ratio_to_paper"], "iqm": v["ratio_to_paper"]["ratio"]},
                              "ratio")])
-        L += _table([ab["key"], "runs", *(METRICS[c][0] for c in cols),
+        L += markdown_table([ab["key"], "runs", *(METRICS[c][0] for c in cols),
                      "steps vs paper setting"], rows)
         L += [""]
     L += [ABL_END]
@@ -920,35 +891,6 @@ def _seeds(n: int) -> str:
 def _ratio_row(ratios: Sequence[dict], metric: str, den: str) -> dict | None:
     r = next((r for r in ratios if r["value"] == metric and r["denominator"] == den), None)
     return None if r is None else {**r, "iqm": r["ratio"]}
-
-
-def write_section(path: Path, section: str, begin: str = BEGIN, end_marker: str = END
-                  ) -> None:
-    """Replace the section of ``path`` between ``begin`` and ``end_marker`` (append it when
-    absent; create the file)."""
-    text = path.read_text() if path.exists() else "# Benchmark results\n"
-    start, end = text.find(begin), text.find(end_marker)
-    if start >= 0 and end > start:
-        new = text[:start] + section.rstrip("\n") + text[end + len(end_marker):]
-    else:
-        new = text.rstrip("\n") + "\n\n" + section
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(new if new.endswith("\n") else new + "\n")
-    tmp.replace(path)
-
-
-def _plain(x: Any) -> Any:
-    """JSON-safe: NaN/inf -> null, numpy scalars -> Python, tuples -> lists."""
-    if isinstance(x, Mapping):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 # ---------------------------------------------------------------------------------- CLI
@@ -1145,7 +1087,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         ABL_BEGIN, ABL_END))
     for report, section, json_path, begin, end in reports:
         json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(_plain(report), indent=1, ensure_ascii=False) + "\n")
+        json_path.write_text(json.dumps(json_safe(report), indent=1, ensure_ascii=False) + "\n")
         write_section(args.results, section, begin, end)
         print(section)
         print(f"wrote {args.results} (section {begin}) and {json_path}", flush=True)

@@ -66,6 +66,9 @@ EPISODE_TAGS = {"return": "episode/return", "length": "episode/length",
 """``episodes.csv`` columns as tags of :meth:`SweepData.tidy`."""
 GROUP_SIZE = 4
 """The paper groups every four episodes (Fig. 7, 8, 10)."""
+APPROX_BAND = 1.25
+""""≈ p" reproduces when the interval lies inside [p / APPROX_BAND, APPROX_BAND · p]: the
+paper's values are read off its figures."""
 
 
 # ---------------------------------------------------------------------------- loading
@@ -462,6 +465,47 @@ def efficiency_ratios(per_run: pd.DataFrame, numerator: str = "egac",
     return pd.DataFrame(rows, columns=["numerator", "denominator", "value", "ratio", "ci_low",
                                        "ci_high", "runs_numerator", "runs_denominator",
                                        "censored_numerator", "censored_denominator"])
+
+
+def verdict(rule: str, value: float, est: Mapping[str, Any] | None,
+            band: float = APPROX_BAND) -> str:
+    """Does an estimate reproduce a claim "below ``value``", "above ``value``" or "≈
+    ``value``" (``rule``: ``below``, ``above``, ``approx``)? From its interval
+    (``ci_low``, ``ci_high`` of :func:`aggregate` or :func:`ratio`): *yes* when the whole
+    interval lies on the claimed side (inside [value / band, band · value] for "≈"), *no*
+    when it lies wholly on the other (misses that band), else *inconclusive*. A censored
+    lower bound (``censored_in_iqm``, ``censored_in_iqm_numerator`` /
+    ``_denominator``) never decides a verdict it might overturn: *inconclusive
+    (censored)*. ``est`` None or without a finite interval: *n/a (no runs)*."""
+    if est is None or not all(np.isfinite([est["ci_low"], est["ci_high"]])):
+        return "n/a (no runs)"
+    lo, hi = est["ci_low"], est["ci_high"]
+    # Censoring: a lower-bound numerator cannot support "below", a lower-bound
+    # denominator cannot support "not below" (and the reverse for "above").
+    num_lb = bool(est.get("censored_in_iqm_numerator", est.get("censored_in_iqm", False)))
+    den_lb = bool(est.get("censored_in_iqm_denominator", False))
+    if rule == "below":
+        if hi < value:
+            return "inconclusive (censored)" if num_lb else "yes"
+        if lo >= value:
+            return "inconclusive (censored)" if den_lb else "no"
+        return "inconclusive"
+    if rule == "above":
+        if lo > value:
+            return "inconclusive (censored)" if den_lb else "yes"
+        if hi <= value:
+            return "inconclusive (censored)" if num_lb else "no"
+        return "inconclusive"
+    if rule == "approx":
+        band_lo, band_hi = value / band, value * band
+        if band_lo <= lo and hi <= band_hi:
+            return "inconclusive (censored)" if num_lb or den_lb else "yes"
+        if hi < band_lo or lo > band_hi:
+            return "inconclusive (censored)" if num_lb or den_lb else "no"
+        return "inconclusive"
+    raise ValueError(f"unknown rule {rule!r}")
+
+
 
 
 # ---------------------------------------------------------------------- evaluation
