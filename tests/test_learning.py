@@ -33,8 +33,7 @@ import pytest
 
 from egac.compose import compose_config
 from egac.config import Config
-from egac.rollout import (
-    EVAL_SEED,
+from egac.rollout import (  # evaluation_env's episodes are held out (EVAL_SEED)
     Policy,
     deterministic_policy,
     evaluation_env,
@@ -69,7 +68,7 @@ def make_config(algo: str, *overrides: str) -> Config:
 def evaluate(policy: Policy, cfg: Config) -> dict[str, float]:
     """One episode in each of ``EVAL_EPISODES`` envs: success rate, mean length and mean
     tracking error at the episode's end."""
-    episodes = rollout(policy, evaluation_env(cfg, EVAL_EPISODES, EVAL_SEED))
+    episodes = rollout(policy, evaluation_env(cfg, EVAL_EPISODES))
     assert not episodes.returns.isnan().any()  # every env finished its episode
     s = episodes.summary()
     return {"success": s["success"], "length": s["length"], "error": s["error"]}
