@@ -45,24 +45,20 @@ that the OS has descheduled, and on 2 shared cores that made a compiled 1024-env
 from __future__ import annotations
 
 import argparse
-import csv
-import datetime as _dt
 import json
-import os
-import platform
 import resource
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from egac import profiling, provenance
+
 DEFAULT_NUM_ENVS = (1, 64, 1024, 16384, 65536)
 SYNC_MAX_NUM_ENVS = 1024
 ACTION_POOL = 8
-RECORD_TAG = "BENCH_RECORD "
 
 
 def _ints(text: str) -> list[int]:
@@ -113,16 +109,6 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 
 # ------------------------------------------------------------------ one configuration
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def _max_rss_mb() -> float:
     # ru_maxrss is KiB on Linux, bytes on macOS.
     scale = 1.0 if sys.platform == "darwin" else 1024.0
@@ -223,7 +209,7 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
         "num_envs": n,
         "mode": mode,
         "device": str(device),
-        "device_name": torch.cuda.get_device_name(device) if cuda else _cpu_model(),
+        "device_name": torch.cuda.get_device_name(device) if cuda else provenance.cpu_model(),
         "steps": steps,
         "warmup": warmup,
         "repeats": repeats,
@@ -242,49 +228,8 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
         "substeps": substeps,
         "check_finite": False,
         "isolated": bool(spec.get("isolated", False)),
-        "torch": torch.__version__,
-        "gymnasium": gymnasium.__version__,
-        "python": platform.python_version(),
-        "cpu_model": _cpu_model(),
-        "threads": torch.get_num_threads(),
-        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        **provenance.machine_info(),
     }
-
-
-def _git_state() -> str | None:
-    """Short commit of the checkout, ``+dirty`` where egac/ has uncommitted changes."""
-    root = Path(__file__).resolve().parents[1]
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root,
-                             capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "egac"], cwd=root,
-                               capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    if rev.returncode != 0:
-        return None
-    return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
-
-
-def _run_isolated(spec: dict[str, Any], timeout: float) -> dict[str, Any]:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)]
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                              env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    except subprocess.TimeoutExpired:
-        return {**spec, "error": f"timed out after {timeout:.0f} s"}
-    for line in reversed(proc.stdout.splitlines()):
-        if line.startswith(RECORD_TAG):
-            return json.loads(line[len(RECORD_TAG):])
-    tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
-    return {**spec, "error": f"exit {proc.returncode}: " + " | ".join(tail)}
-
-
-def _run_here(spec: dict[str, Any]) -> dict[str, Any]:
-    try:
-        return measure(spec)
-    except Exception as e:  # one failing size (out of memory, say) must not lose the rest
-        return {**spec, "error": f"{type(e).__name__}: {e}"}
 
 
 # ------------------------------------------------------------------------- reporting
@@ -322,21 +267,11 @@ def format_table(records: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _write_csv(path: Path, records: list[dict[str, Any]]) -> None:
-    fields: list[str] = []
-    for r in records:
-        fields += [k for k in r if k not in fields]
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        w.writerows(records)
-
-
 def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     """Run the benchmark (CLI arguments as a list) and return its records."""
     args = parse_args(argv)
     if args.worker is not None:
-        print(RECORD_TAG + json.dumps(measure(json.loads(args.worker))), flush=True)
+        profiling.print_record(measure(json.loads(args.worker)))
         return []
 
     import torch
@@ -362,11 +297,12 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         specs += [{"backend": "gym_sync", "num_envs": n, "mode": "eager", "device": device,
                    "steps": sync_steps, **common} for n in sync_sizes]
 
-    records, git = [], _git_state()
+    records, git = [], provenance.code_version()
     for spec in specs:
         print(f"... {spec['backend']} {spec['device']} {spec['mode']} "
               f"num_envs={spec['num_envs']}", file=sys.stderr, flush=True)
-        rec = _run_isolated(spec, args.timeout) if args.isolate else _run_here(spec)
+        rec = (profiling.run_isolated(__file__, spec, args.timeout, spec) if args.isolate
+               else profiling.run_here(measure, spec, spec))
         records.append({**rec, "git": git})
         if args.json:  # written as it goes, so a long run that is stopped keeps its results
             args.json.write_text(json.dumps(records, indent=2) + "\n")
@@ -374,7 +310,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     if args.json:
         args.json.write_text(json.dumps(records, indent=2) + "\n")
     if args.csv:
-        _write_csv(args.csv, records)
+        profiling.write_csv(args.csv, records)
     return records
 
 

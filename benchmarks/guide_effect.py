@@ -35,7 +35,7 @@ from typing import Any
 
 import pandas as pd
 
-from egac import analysis
+from egac import analysis, provenance
 
 WINDOWS = (0, 1000, 2000, 3000, 4000, 6000, 10_000, 20_001)
 
@@ -79,13 +79,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = p.parse_args(argv)
 
     data = load_sweeps(args.sweeps)
-    runs, ep = data.runs.copy(), data.episodes.copy()
+    if args.seeds is not None:
+        data = analysis.subset(data, data.runs["seed"].astype(int) < args.seeds)
+    runs, ep = data.runs, data.episodes
     if args.by == "variant":  # the group label replaces the algorithm name in every table
         label = {r.run: variant(r.overrides, r.algo) for r in runs.itertuples(index=False)}
         runs["algo"], ep["algo"] = runs["run"].map(label), ep["run"].map(label)
-    if args.seeds is not None:
-        runs = runs[runs["seed"].astype(int) < args.seeds]
-        ep = ep[ep["run"].isin(set(runs["run"]))]
     windows = pd.cut(ep["step"], list(WINDOWS), right=False)
     by_window = ep.groupby([windows, "algo"], observed=True)["return"].mean().unstack("algo")
 
@@ -95,8 +94,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     per_run["steps"] -= args.cutoff  # steps after the cutoff (the budget too, if censored)
     agg = analysis.aggregate(per_run, "steps", reps=args.reps)
     out: dict[str, Any] = {
-        "sweeps": [str(x) for x in args.sweeps], "by": args.by, "threshold": args.threshold,
-        "cutoff": args.cutoff,
+        "sweeps": [provenance.relative_path(x) for x in args.sweeps], "by": args.by,
+        "threshold": args.threshold, "cutoff": args.cutoff,
         "mean_return_by_window": {str(k): v for k, v in by_window.to_dict("index").items()},
         "steps_to_threshold_after_cutoff": agg.to_dict("records"),
     }

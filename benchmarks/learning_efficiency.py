@@ -81,7 +81,6 @@ import itertools
 import json
 import math
 import os
-import platform
 import shlex
 import shutil
 import subprocess
@@ -97,13 +96,15 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from egac import analysis
+from egac import analysis, provenance
+from egac.report import json_safe, markdown_table
+from egac.report import write_section as report_section
 
 BEGIN = "<!-- learning-efficiency:begin -->"
 END = "<!-- learning-efficiency:end -->"
 ABL_BEGIN = "<!-- learning-efficiency-ablations:begin -->"
 ABL_END = "<!-- learning-efficiency-ablations:end -->"
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = provenance.ROOT
 DEFAULT_RESULTS = ROOT / "benchmarks" / "RESULTS.md"
 DEFAULT_OUT = ROOT / "runs" / "learning_efficiency"
 ALGOS = ("ddpg", "sac", "egac")
@@ -111,8 +112,7 @@ EXPERIMENTS = ("exp1", "exp2")
 REFERENCE_SEED = 10_007
 """Env seed of the random / encourager reference episodes: unlike any training seed."""
 REFERENCE_ENVS = 128
-APPROX_BAND = 1.25
-""""≈ p" reproduces when the interval lies inside [p / APPROX_BAND, APPROX_BAND · p]."""
+APPROX_BAND = analysis.APPROX_BAND
 TAIL = 0.1
 """The final critic loss level and the final episode return: means over the last 10% of the
 budget (the return of episodes that end there: every Eg-ac variant acts alone by then)."""
@@ -504,19 +504,16 @@ def evaluate(checkpoints: Sequence[Path], args: argparse.Namespace) -> bool:
 def compose_egac(args: argparse.Namespace) -> tuple[Any, dict[str, Any], list[str]]:
     """The Eg-ac run config with the extra overrides: (typed config, its plain tree, the
     default ``override_dirname`` exclude keys)."""
-    from hydra import compose, initialize_config_module
     from omegaconf import OmegaConf, open_dict
 
-    import egac.config as ec  # registers the schemas
+    from egac.compose import compose
+    from egac.config import validate
 
-    with initialize_config_module("egac.conf", version_base="1.3"):
-        cfg = compose("config", overrides=["+algo=egac", *fixed_overrides(args)],
-                      return_hydra_config=True)
+    cfg = compose(["+algo=egac", *fixed_overrides(args)], return_hydra_config=True)
     exclude = [str(k) for k in cfg.hydra.job.config.override_dirname.exclude_keys]
     with open_dict(cfg):
         del cfg["hydra"]
-    typed = ec.validate(cfg)
-    return typed, OmegaConf.to_container(cfg, resolve=True), exclude
+    return validate(cfg), OmegaConf.to_container(cfg, resolve=True), exclude
 
 
 def reference_returns(cfg: Any, episodes: int = analysis.GROUP_SIZE,
@@ -525,41 +522,18 @@ def reference_returns(cfg: Any, episodes: int = analysis.GROUP_SIZE,
     """The first ``episodes`` Eq. 35 returns of each of ``n_envs`` envs of the training env
     (its config, another seed) under a uniform random policy and under the encourager:
     ``{name: (n_envs, episodes)}``. Consecutive episodes of one env, as a run's groups."""
-    import dataclasses
-
     import torch
 
     from egac.algos.guide import Encourager
-    from egac.sim.env import ARAEnv
+    from egac.rollout import evaluation_env, random_policy, rollout
 
     torch.set_num_threads(1)
-    env_cfg = dataclasses.replace(cfg.env, num_envs=n_envs, compile=False)
     bound = float(cfg.env.action_bound)
-    gen = torch.Generator().manual_seed(seed)
-    out = {}
-    with torch.no_grad():
-        for name in ("random", "encourager"):
-            env = ARAEnv(env_cfg, cfg.target, cfg.disturbance, device="cpu", seed=seed)
-            env.check_finite = False
-            enc = Encourager(cfg.algo.encourager, bound)
-            obs = env.reset()
-            rets = torch.full((n_envs, episodes), math.nan)
-            count = torch.zeros(n_envs, dtype=torch.long)
-            for _ in range(episodes * env_cfg.max_episode_steps):
-                act = ((torch.rand(n_envs, 3, generator=gen) * 2 - 1) * bound
-                       if name == "random" else enc(obs))
-                step = env.step(act)
-                enc.reset(step.done)
-                new = step.done & (count < episodes)
-                if bool(new.any()):
-                    rows = new.nonzero().squeeze(1)
-                    rets[rows, count[rows]] = step.episode_return[rows].float()
-                    count[rows] += 1
-                    if bool((count >= episodes).all()):
-                        break
-                obs = step.obs
-            out[name] = rets.numpy().astype(float)
-    return out
+    policies = {"random": random_policy(bound, seed),
+                "encourager": Encourager(cfg.algo.encourager, bound)}
+    return {name: rollout(policy, evaluation_env(cfg, n_envs, seed, compile=False),
+                          episodes).returns.numpy().astype(float)
+            for name, policy in policies.items()}
 
 
 def choose_threshold(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:
@@ -597,14 +571,6 @@ CENSORED = ("steps", "wall_time")
 """Metrics of :func:`analysis.steps_to_threshold`, where a run can be censored."""
 
 
-def _subset(data: analysis.SweepData, names: set[str]) -> analysis.SweepData:
-    def keep(df: pd.DataFrame) -> pd.DataFrame:
-        return df[df["run"].isin(names)].reset_index(drop=True)
-
-    return analysis.SweepData(data.root, keep(data.runs), keep(data.scalars),
-                              keep(data.episodes))
-
-
 def per_run_metrics(sweep_dir: Path, run_dirs: Sequence[Path], threshold: float,
                     evals: Mapping[str, Mapping[Path, dict]], steps: int) -> pd.DataFrame:
     """One row per run dir: run keys, ``path``, and every column of :data:`METRICS` (plus
@@ -615,18 +581,18 @@ def per_run_metrics(sweep_dir: Path, run_dirs: Sequence[Path], threshold: float,
     data = analysis.load(sweep_dir, tags=SCALAR_TAGS)
     by_path = {Path(p).resolve(): r for p, r in zip(data.runs["path"], data.runs["run"],
                                                      strict=True)}
-    data = _subset(data, {by_path[d.resolve()] for d in run_dirs})
+    data = analysis.subset(data, {by_path[d.resolve()] for d in run_dirs})
     table = analysis.steps_to_threshold(data, threshold).set_index("run")
     summary = analysis.run_summary(data).set_index("run")
     critic = analysis.scalar_curve(data.scalars, "train/critic_loss")
-    tail = critic[critic["step"] > (1 - TAIL) * steps].groupby("run")["value"].mean()
-    ep = data.episodes
-    final_return = ep[ep["step"] > (1 - TAIL) * steps].groupby("run")["return"].mean()
+    tail = analysis.final_window(critic, data.runs, TAIL).groupby("run")["value"].mean()
+    final_return = analysis.final_returns(data, TAIL).set_index("run")["final_return"]
     last = critic.groupby("run")["value"].last()
     rows = []
     for r in data.runs.itertuples(index=False):
         path = Path(r.path).resolve()
-        row = {"run": r.run, "algo": r.algo, "seed": r.seed, "path": str(path),
+        row = {"run": r.run, "algo": r.algo, "seed": r.seed,
+               "path": provenance.relative_path(path),
                "censored": bool(table.at[r.run, "censored"]),
                "steps": table.at[r.run, "steps"], "wall_time": table.at[r.run, "wall_time"],
                "episodes": float(summary.at[r.run, "episodes"]),
@@ -728,34 +694,14 @@ CLAIMS = (
 
 
 def verdict(rule: str, value: float, est: Mapping[str, Any] | None) -> str:
-    """The "reproduces?" entry from an estimate's interval (module docstring)."""
-    if est is None or not all(np.isfinite([est["ci_low"], est["ci_high"]])):
-        return "n/a (no runs)"
-    lo, hi = est["ci_low"], est["ci_high"]
-    # Censoring: a lower-bound numerator cannot support "below", a lower-bound
-    # denominator cannot support "not below" (and the reverse for "above").
-    num_lb = bool(est.get("censored_in_iqm_numerator", est.get("censored_in_iqm", False)))
-    den_lb = bool(est.get("censored_in_iqm_denominator", False))
-    if rule == "below":
-        if hi < value:
-            return "inconclusive (censored)" if num_lb else "yes"
-        if lo >= value:
-            return "inconclusive (censored)" if den_lb else "no"
-        return "inconclusive"
-    if rule == "above":
-        if lo > value:
-            return "inconclusive (censored)" if den_lb else "yes"
-        if hi <= value:
-            return "inconclusive (censored)" if num_lb else "no"
-        return "inconclusive"
-    if rule == "approx":
-        band_lo, band_hi = value / APPROX_BAND, value * APPROX_BAND
-        if band_lo <= lo and hi <= band_hi:
-            return "inconclusive (censored)" if num_lb or den_lb else "yes"
-        if hi < band_lo or lo > band_hi:
-            return "inconclusive (censored)" if num_lb or den_lb else "no"
-        return "inconclusive"
-    raise ValueError(f"unknown rule {rule!r}")
+    """The "reproduces?" entry (:func:`egac.analysis.verdict`, module docstring)."""
+    return analysis.verdict(rule, value, est, APPROX_BAND)
+
+
+def write_section(path: Path, section: str, begin: str = BEGIN, end_marker: str = END
+                  ) -> None:
+    """:func:`egac.report.write_section`, the comparison's markers by default."""
+    report_section(path, section, begin, end_marker)
 
 
 def assess(stats: Mapping[str, Mapping[str, dict]],
@@ -811,20 +757,10 @@ def _fmt_est(est: Mapping[str, Any] | None, kind: str) -> str:
     return "; ".join([text, *notes])
 
 
-def _table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
-    def esc(s: str) -> str:
-        return str(s).replace("|", "\\|")
-
-    lines = ["| " + " | ".join(map(esc, header)) + " |",
-             "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(map(esc, r)) + " |" for r in rows]
-    return lines
-
-
 def _header(meta: Mapping[str, Any], thr: Mapping[str, Any], budget: str) -> list[str]:
     """The table every section opens with: how its runs were made and what "learned" is."""
     L: list[str] = []
-    L += _table(["", ""], [
+    L += markdown_table(["", ""], [
         ["command", f"`{meta['command']}`"],
         ["machine", meta["machine"]],
         ["code", f"egac {meta['code']}"],
@@ -873,7 +809,7 @@ def render(report: Mapping[str, Any]) -> str:
     L += _header(meta, thr, f"{_seeds(meta['seeds'])} per algorithm")
     L += _missing(report["missing"])
     L += ["", "### The paper's claims", ""]
-    L += _table(["claim", "paper", "egac", "reproduces?"],
+    L += markdown_table(["claim", "paper", "egac", "reproduces?"],
                 [[c["claim"], c["paper"], c["egac"], c["reproduces"]]
                  for c in report["claims"]])
     L += ["", "\"reproduces?\" is computed from the 95% intervals: \"≤ x\" / \"< x\" is *yes* "
@@ -894,7 +830,7 @@ def render(report: Mapping[str, Any]) -> str:
     track_cols = ["exp1_mean_error", "exp1_steady_state_error", "exp2_mean_error",
                   "exp2_steady_state_error"]
     for cols in (learn_cols, track_cols):
-        L += _table(["algo", "runs", *(METRICS[c][0] for c in cols)],
+        L += markdown_table(["algo", "runs", *(METRICS[c][0] for c in cols)],
                     [[a, str(max((s.get("runs", 0) for s in algos[a].values()), default=0)),
                       *(_fmt_est(algos[a].get(c), METRICS[c][1]) for c in cols)]
                      for a in order])
@@ -904,7 +840,7 @@ def render(report: Mapping[str, Any]) -> str:
     dens = [d for d in ("ddpg", "sac") if any(r["denominator"] == d for r in ratios)]
     if dens:
         L += ["### Ratios", ""]
-        L += _table(["quantity", *(f"Eg-ac / {d.upper()}" for d in dens)],
+        L += markdown_table(["quantity", *(f"Eg-ac / {d.upper()}" for d in dens)],
                     [[METRICS[m][0], *(_fmt_est(_ratio_row(ratios, m, d), "ratio")
                                        for d in dens)]
                      for m in RATIO_METRICS])
@@ -941,7 +877,7 @@ def render_ablations(report: Mapping[str, Any]) -> str:
                              None if v["ratio_to_paper"] is None else
                              {**v["ratio_to_paper"], "iqm": v["ratio_to_paper"]["ratio"]},
                              "ratio")])
-        L += _table([ab["key"], "runs", *(METRICS[c][0] for c in cols),
+        L += markdown_table([ab["key"], "runs", *(METRICS[c][0] for c in cols),
                      "steps vs paper setting"], rows)
         L += [""]
     L += [ABL_END]
@@ -955,73 +891,6 @@ def _seeds(n: int) -> str:
 def _ratio_row(ratios: Sequence[dict], metric: str, den: str) -> dict | None:
     r = next((r for r in ratios if r["value"] == metric and r["denominator"] == den), None)
     return None if r is None else {**r, "iqm": r["ratio"]}
-
-
-def write_section(path: Path, section: str, begin: str = BEGIN, end_marker: str = END
-                  ) -> None:
-    """Replace the section of ``path`` between ``begin`` and ``end_marker`` (append it when
-    absent; create the file)."""
-    text = path.read_text() if path.exists() else "# Benchmark results\n"
-    start, end = text.find(begin), text.find(end_marker)
-    if start >= 0 and end > start:
-        new = text[:start] + section.rstrip("\n") + text[end + len(end_marker):]
-    else:
-        new = text.rstrip("\n") + "\n\n" + section
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(new if new.endswith("\n") else new + "\n")
-    tmp.replace(path)
-
-
-def _plain(x: Any) -> Any:
-    """JSON-safe: NaN/inf -> null, numpy scalars -> Python, tuples -> lists."""
-    if isinstance(x, Mapping):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
-def code_version() -> str:
-    """The commit of this checkout, and whether the code differs from it (runs trained by
-    other code are not told apart by resuming: rerun into a fresh --out after changes)."""
-    def git(*a: str) -> str:
-        return subprocess.run(["git", "-C", str(ROOT), *a], capture_output=True, text=True,
-                              timeout=30).stdout.strip()
-
-    try:
-        commit = git("rev-parse", "--short", "HEAD")
-        # The code only: the results this script writes into benchmarks/ are not code.
-        dirty = git("status", "--porcelain", "--", "egac", "conf", "benchmarks/*.py")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown (no git)"
-    if not commit:
-        return "unknown (not a git checkout)"
-    return commit + (" with uncommitted changes" if dirty else "")
-
-
-def machine() -> str:
-    import torch
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
-    text = (f"{cpu}, {os.cpu_count()} cores" + (f" ({usable} usable)" if usable else "")
-            + f", {platform.system()} {platform.release()}, Python "
-              f"{platform.python_version()}, torch {torch.__version__}")
-    if torch.cuda.is_available():
-        text += f", CUDA {torch.cuda.get_device_name(0)}"
-    return text
 
 
 # ---------------------------------------------------------------------------------- CLI
@@ -1077,8 +946,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
     if args.n_jobs is None:
-        args.n_jobs = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                       else os.cpu_count() or 1)
+        args.n_jobs = provenance.usable_cores()
     if args.n_jobs < 1:
         p.error(f"--n-jobs: must be >= 1, got {args.n_jobs}")
     # The script owns these keys; the same key twice would make a run's budget ambiguous.
@@ -1127,7 +995,7 @@ def analyse(sweeps: list[Sweep], args: argparse.Namespace, thr: Mapping[str, Any
     all_rows = [cmp_runs.assign(sweep="compare", variant=cmp_runs["algo"])]
     for sweep in sweeps[1:]:
         runs = ablation_runs(sweep, compare)
-        label_of = {str(p.resolve()): v.label for (v, _), p in runs.items()}
+        label_of = {provenance.relative_path(p): v.label for (v, _), p in runs.items()}
         per_run = pd.concat([frames[sweep.name].assign(sweep=sweep.name),
                              cmp_runs.assign(sweep="compare")], ignore_index=True)
         per_run["variant"] = per_run["path"].map(label_of.get)
@@ -1162,31 +1030,26 @@ def analyse(sweeps: list[Sweep], args: argparse.Namespace, thr: Mapping[str, Any
 
     meta = {
         "command": shlex.join(["python", "benchmarks/learning_efficiency.py", *argv]),
-        "machine": machine(), "code": code_version(),
+        "machine": provenance.machine_summary(),
+        "code": provenance.code_version() or "unknown (not a git checkout)",
         "date": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "steps": args.steps, "seeds": args.seeds, "algos": args.algos,
         "ablations": args.ablations, "ablation_seeds": args.ablation_seeds,
         "n_jobs": args.n_jobs, "extra_overrides": args.extra_overrides,
         "eval_overrides": args.eval_overrides, "bootstrap_reps": args.bootstrap_reps,
-        "out": str(args.out),
+        "out": provenance.relative_path(args.out),
     }
-    comparison = {"meta": {**meta, "json": _display_path(args.json)}, "threshold": dict(thr),
+    comparison = {"meta": {**meta, "json": provenance.relative_path(args.json)},
+                  "threshold": dict(thr),
                   "algos": algo_stats, "ratios": ratios,
                   "claims": assess(algo_stats, ratio_map), "missing": missing_of(sweeps[:1]),
                   "runs": all_rows[0].to_dict("records")}
     ablation_rows = all_rows[1:] or [pd.DataFrame(columns=[*all_rows[0].columns, "ablation"])]
-    ablation = {"meta": {**meta, "json": _display_path(args.ablations_json)},
+    ablation = {"meta": {**meta, "json": provenance.relative_path(args.ablations_json)},
                 "threshold": dict(thr), "ablations": ablations,
                 "missing": missing_of(sweeps[1:]),
                 "runs": pd.concat(ablation_rows, ignore_index=True).to_dict("records")}
     return comparison, ablation
-
-
-def _display_path(p: Path) -> str:
-    try:
-        return p.relative_to(ROOT).as_posix()
-    except ValueError:
-        return str(p)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -1224,7 +1087,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         ABL_BEGIN, ABL_END))
     for report, section, json_path, begin, end in reports:
         json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(_plain(report), indent=1, ensure_ascii=False) + "\n")
+        json_path.write_text(json.dumps(json_safe(report), indent=1, ensure_ascii=False) + "\n")
         write_section(args.results, section, begin, end)
         print(section)
         print(f"wrote {args.results} (section {begin}) and {json_path}", flush=True)

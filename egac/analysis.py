@@ -21,7 +21,8 @@ overrides, seed, step, episode, tag, value; episode columns become tags ``episod
 The paper's views: :func:`episode_groups` (Fig. 7, 8, 10: every four episodes averaged,
 steps per episode, steps per second), :func:`run_summary` (Fig. 9: training time),
 :func:`scalar_curve` (Fig. 11: ``train/critic_loss``), :func:`load_evaluation`
-(Fig. 12-20, the CSVs of :mod:`egac.evaluate`).
+(Fig. 12-20, the CSVs of :mod:`egac.evaluate`); :func:`subset` selects runs,
+:func:`final_returns` (over :func:`final_window`) is the settled level of a run.
 
 Learning efficiency (DESIGN.md §6; Agarwal et al. 2021, "Deep RL at the edge of the
 statistical precipice"):
@@ -65,6 +66,9 @@ EPISODE_TAGS = {"return": "episode/return", "length": "episode/length",
 """``episodes.csv`` columns as tags of :meth:`SweepData.tidy`."""
 GROUP_SIZE = 4
 """The paper groups every four episodes (Fig. 7, 8, 10)."""
+APPROX_BAND = 1.25
+""""≈ p" reproduces when the interval lies inside [p / APPROX_BAND, APPROX_BAND · p]: the
+paper's values are read off its figures."""
 
 
 # ---------------------------------------------------------------------------- loading
@@ -215,6 +219,21 @@ def load(root: str | Path, tags: Iterable[str] | None = None) -> SweepData:
                          "wall_time"]])
 
 
+def subset(data: SweepData, runs: Iterable[str] | pd.Series) -> SweepData:
+    """The runs ``runs`` of ``data`` (run names, or a boolean mask over ``data.runs``), in
+    all three tables, re-indexed; the root stays. E.g. one algorithm's runs:
+    ``subset(data, data.runs["algo"] == "ddpg")``, seeds 0-4:
+    ``subset(data, data.runs["seed"] < 5)``."""
+    if isinstance(runs, pd.Series) and runs.dtype == bool:
+        runs = data.runs.loc[runs, "run"]
+    names = set(runs)
+
+    def keep(df: pd.DataFrame) -> pd.DataFrame:
+        return df[df["run"].isin(names)].reset_index(drop=True)
+
+    return SweepData(data.root, keep(data.runs), keep(data.scalars), keep(data.episodes))
+
+
 # ---------------------------------------------------------------------- paper's views
 def episode_groups(episodes: pd.DataFrame, size: int = GROUP_SIZE) -> pd.DataFrame:
     """Every ``size`` consecutive episodes of a run averaged (the paper's grouping).
@@ -267,6 +286,28 @@ def run_summary(data: SweepData) -> pd.DataFrame:
     return runs[[*RUN_KEYS, "total_steps", "episodes", "training_time_s", "steps_per_second",
                  "mean_length", "rollout/ep_rew_mean", "rollout/success_rate",
                  "train/critic_loss"]]
+
+
+def final_window(frame: pd.DataFrame, runs: pd.DataFrame, fraction: float = 0.1
+                 ) -> pd.DataFrame:
+    """The rows of ``frame`` (episodes, or a :func:`scalar_curve`) in the last ``fraction``
+    of their run's budget: ``step > (1 - fraction) · total_steps`` (``runs``: a
+    :attr:`SweepData.runs`)."""
+    if not 0 < fraction <= 1:
+        raise ValueError(f"fraction: must be in (0, 1], got {fraction}")
+    budget = frame["run"].map(runs.set_index("run")["total_steps"])
+    return frame[frame["step"] > (1 - fraction) * budget]
+
+
+def final_returns(data: SweepData, fraction: float = 0.1) -> pd.DataFrame:
+    """Per run, the mean return of the episodes that end in the last ``fraction`` of its
+    budget (:func:`final_window`; NaN for a run without one): how well it does once
+    learning has settled, and for Eg-ac once the guide is gone. Columns: the run keys,
+    ``final_return``."""
+    tail = final_window(data.episodes, data.runs, fraction).groupby("run")["return"].mean()
+    out = data.runs[list(RUN_KEYS)].copy()
+    out["final_return"] = out["run"].map(tail).astype(float)
+    return out.reset_index(drop=True)
 
 
 def curve_bands(df: pd.DataFrame, x: str, y: str, by: str = "algo") -> pd.DataFrame:
@@ -424,6 +465,47 @@ def efficiency_ratios(per_run: pd.DataFrame, numerator: str = "egac",
     return pd.DataFrame(rows, columns=["numerator", "denominator", "value", "ratio", "ci_low",
                                        "ci_high", "runs_numerator", "runs_denominator",
                                        "censored_numerator", "censored_denominator"])
+
+
+def verdict(rule: str, value: float, est: Mapping[str, Any] | None,
+            band: float = APPROX_BAND) -> str:
+    """Does an estimate reproduce a claim "below ``value``", "above ``value``" or "≈
+    ``value``" (``rule``: ``below``, ``above``, ``approx``)? From its interval
+    (``ci_low``, ``ci_high`` of :func:`aggregate` or :func:`ratio`): *yes* when the whole
+    interval lies on the claimed side (inside [value / band, band · value] for "≈"), *no*
+    when it lies wholly on the other (misses that band), else *inconclusive*. A censored
+    lower bound (``censored_in_iqm``, ``censored_in_iqm_numerator`` /
+    ``_denominator``) never decides a verdict it might overturn: *inconclusive
+    (censored)*. ``est`` None or without a finite interval: *n/a (no runs)*."""
+    if est is None or not all(np.isfinite([est["ci_low"], est["ci_high"]])):
+        return "n/a (no runs)"
+    lo, hi = est["ci_low"], est["ci_high"]
+    # Censoring: a lower-bound numerator cannot support "below", a lower-bound
+    # denominator cannot support "not below" (and the reverse for "above").
+    num_lb = bool(est.get("censored_in_iqm_numerator", est.get("censored_in_iqm", False)))
+    den_lb = bool(est.get("censored_in_iqm_denominator", False))
+    if rule == "below":
+        if hi < value:
+            return "inconclusive (censored)" if num_lb else "yes"
+        if lo >= value:
+            return "inconclusive (censored)" if den_lb else "no"
+        return "inconclusive"
+    if rule == "above":
+        if lo > value:
+            return "inconclusive (censored)" if den_lb else "yes"
+        if hi <= value:
+            return "inconclusive (censored)" if num_lb else "no"
+        return "inconclusive"
+    if rule == "approx":
+        band_lo, band_hi = value / band, value * band
+        if band_lo <= lo and hi <= band_hi:
+            return "inconclusive (censored)" if num_lb or den_lb else "yes"
+        if hi < band_lo or lo > band_hi:
+            return "inconclusive (censored)" if num_lb or den_lb else "no"
+        return "inconclusive"
+    raise ValueError(f"unknown rule {rule!r}")
+
+
 
 
 # ---------------------------------------------------------------------- evaluation

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import re
-from collections.abc import Iterator
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -12,11 +11,11 @@ from typing import Any
 import pytest
 import torch
 import yaml
-from hydra import compose, initialize_config_module
 from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig, OmegaConf
 
 import egac.config as config_mod
+from egac.compose import compose, compose_config
 from egac.config import (
     ALGOS,
     Config,
@@ -30,15 +29,9 @@ from egac.config import (
 from egac.sim.config import DisturbanceConfig, DynamicsConfig, EnvConfig, TargetConfig
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _hydra() -> Iterator[None]:
-    with initialize_config_module("egac.conf", version_base="1.3"):
-        yield
-
-
 def make(*overrides: str, algo: str | None = "ddpg") -> DictConfig:
     extra = [f"+algo={algo}"] if algo else []
-    return compose("config", overrides=[*extra, *overrides])
+    return compose([*extra, *overrides])
 
 
 def error_text(exc: BaseException) -> str:
@@ -115,6 +108,22 @@ def test_yaml_sets_only_what_it_selects_or_overrides_on_purpose() -> None:
         parent = Path(str(f)).parent.name
         group = parent if parent in ON_PURPOSE else f.name
         assert _leaf_keys(tree) <= ON_PURPOSE.get(group, set()), f"{parent}/{f.name}"
+
+
+def test_compose_works_inside_an_initialised_hydra_and_leaves_it_as_it_was() -> None:
+    """A notebook or app that initialised Hydra for its own config dir keeps it."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+
+    assert compose_config(["+algo=sac", "seed=4"]).seed == 4  # none initialised
+    assert not GlobalHydra.instance().is_initialized()
+    with initialize_config_module("egac.conf", version_base="1.3"):
+        outer = GlobalHydra.instance().hydra
+        assert compose(["+algo=egac"]).algo.name == "egac"
+        assert GlobalHydra.instance().hydra is outer
+        assert hydra_compose("config", overrides=["+algo=ddpg"]).algo.name == "ddpg"
+    assert list(compose(["checkpoints=[a.pt]"], "evaluate").checkpoints) == ["a.pt"]
 
 
 def test_paper_defaults() -> None:
