@@ -243,8 +243,8 @@ def test_a_checkpoint_from_another_schema_is_refused_by_name(sweep: Path,
     with pytest.raises(CheckpointError, match=r"step_000000120.pt: its stored config does not "
                                               r"fit this egac's schema.*new_knob"):
         load_policy(path)
-    path = _altered(sweep, tmp_path, lambda c: c["config"]["algo"].update(name="td3"))
-    with pytest.raises(CheckpointError, match="its config names algo 'td3'"):
+    path = _altered(sweep, tmp_path, lambda c: c["config"]["algo"].update(name="ppo"))
+    with pytest.raises(CheckpointError, match="its config names algo 'ppo'"):
         load_policy(path)
 
 
