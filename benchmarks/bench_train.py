@@ -1,9 +1,9 @@
-"""Training throughput of egac's DDPG, SAC and Eg-ac against Stable-Baselines3's, same run.
+"""Training throughput of egac's DDPG, TD3, SAC and Eg-ac against Stable-Baselines3's, same run.
 
 Every contender trains on the ARA task at the paper's settings (batch 100, one gradient
 update per env step, learning_starts 100, Adam lr 1e-3, γ 0.99, τ 0.005, 3 × 256 actor):
 egac through the real :class:`egac.trainer.Trainer` (configs composed by Hydra from
-``conf/``, as ``python -m egac.train`` composes them), SB3's ``DDPG`` / ``SAC`` on egac's
+``conf/``, as ``python -m egac.train`` composes them), SB3's ``DDPG`` / ``TD3`` / ``SAC`` on egac's
 gymnasium adapter (``gymnasium.make("egac/ARA-v0")``, the same env config) with
 ``net_arch=[256, 256, 256]`` and the same hyper-parameters. Prints a table; ``--json`` /
 ``--csv`` write one record per configuration.
@@ -105,8 +105,8 @@ from egac.flops import critic_layers, critic_shape, gemm_flops, shape, update_ge
 from egac.profiling import Timer, gemm_list_ms, gemm_rate, median_chunks, steady_state
 
 LIBRARIES = ("egac", "sb3")
-ALGOS = ("ddpg", "sac", "egac")
-SB3_ALGOS = ("ddpg", "sac")
+ALGOS = ("ddpg", "td3", "sac", "egac")
+SB3_ALGOS = ("ddpg", "td3", "sac")
 VARIANTS: dict[str, tuple[str, ...]] = {
     "paper": ("algo.dropout={paper_dropout}",),
     "nodrop": ("algo.dropout=0",),
@@ -116,9 +116,9 @@ VARIANTS: dict[str, tuple[str, ...]] = {
 """egac network variants, applied after ``--set``: the paper's (egac's Fig. 5 critic with
 dropout 0.5 for DDPG and Eg-ac, none for SAC), without dropout, and SB3's shapes (a flat
 critic with the actor's hidden widths, as SB3's ``net_arch`` gives both, no dropout)."""
-PAPER_DROPOUT = {"ddpg": 0.5, "egac": 0.5, "sac": 0.0}
+PAPER_DROPOUT = {"ddpg": 0.5, "egac": 0.5, "sac": 0.0, "td3": 0.0}
 """"Ignoring half of the feature detectors" (Section 3.2); SB3's SAC, the paper's SAC
-baseline, has no dropout."""
+baseline, has no dropout, nor has TD3 (not in the paper)."""
 SB3_MISSING = ("stable-baselines3 is not installed (pip install stable-baselines3, or "
                "pip install -e .[bench])")
 
@@ -151,13 +151,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--libraries", type=_names, default=list(LIBRARIES),
                    help="comma-separated: egac, sb3 (default: both)")
     p.add_argument("--algos", type=_names, default=list(ALGOS),
-                   help="comma-separated: ddpg, sac, egac (SB3 has no Eg-ac)")
+                   help="comma-separated: ddpg, td3, sac, egac (SB3 has no Eg-ac)")
     p.add_argument("--variants", type=_names, default=["paper", "nodrop", "sb3net"],
                    help=f"egac network variants: {', '.join(VARIANTS)} (default: all; "
-                        "nodrop is skipped for SAC, whose dropout is already 0)")
+                        "nodrop is skipped for SAC and TD3, whose dropout is already 0)")
     p.add_argument("--updates", type=_names, default=["compiled", "eager"],
                    help="egac update paths: compiled (algo.compile=true, the default) and/or "
-                        "eager (algo.compile=false)")
+                        "eager (algo.compile=false: the same update, uncompiled)")
     p.add_argument("--num-envs", type=_ints, default=[1], help="egac: envs per learner")
     p.add_argument("--utd", type=_floats, default=[1.0],
                    help="egac: updates per env step (train.updates_per_step)")
@@ -268,10 +268,26 @@ def _egac_shapes(cfg: Any, obs_dim: int, act_dim: int) -> tuple[dict, list[int],
     critic = critic_layers(obs_dim, act_dim, a.critic_state_hidden, a.critic_action_hidden,
                            a.critic_joint_hidden)
     actor = shape([obs_dim, *a.actor_hidden, act_dim])
-    twin = cfg.algo.name == "sac"
+    twin = cfg.algo.name in ("sac", "td3")
     return critic, list(a.actor_hidden), actor, critic_shape(
         obs_dim, act_dim, a.critic_state_hidden, a.critic_action_hidden,
         a.critic_joint_hidden, twin)
+
+
+def per_update(algo: str, delay: int, update_s: list[float], obs_dim: int, act_dim: int,
+               actor_hidden: list[int], critic: dict, batch: int
+               ) -> tuple[float, float, float]:
+    """``(update_call_ms, flops, gemm_ms)`` of one update. TD3 alternates updates with and
+    without the actor step: its figures are the means over a cycle of ``delay`` updates
+    (the median call would time one kind only)."""
+    full = update_gemms(algo, obs_dim, act_dim, actor_hidden, critic, batch)
+    if algo != "td3":
+        return 1e3 * statistics.median(update_s), gemm_flops(full), gemm_list_ms(full)
+    part = update_gemms(algo, obs_dim, act_dim, actor_hidden, critic, batch, actor_step=False)
+    w = 1.0 / delay
+    return (1e3 * statistics.fmean(update_s),
+            w * gemm_flops(full) + (1 - w) * gemm_flops(part),
+            w * gemm_list_ms(full) + (1 - w) * gemm_list_ms(part))
 
 
 def measure_egac(spec: dict[str, Any]) -> dict[str, Any]:
@@ -305,11 +321,10 @@ def measure_egac(spec: dict[str, Any]) -> dict[str, Any]:
     rate_after = gemm_rate(cfg.algo.batch_size)
     rate = statistics.median([rate_before, rate_after])
     critic, actor_hidden, actor_s, critic_s = _egac_shapes(cfg, env.obs_dim, env.act_dim)
-    gemms = update_gemms(cfg.algo.name, env.obs_dim, env.act_dim, actor_hidden, critic,
-                         cfg.algo.batch_size)
+    update_call_ms, flops, gemm_ms = per_update(
+        cfg.algo.name, getattr(cfg.algo, "policy_delay", 1), updates, env.obs_dim,
+        env.act_dim, actor_hidden, critic, cfg.algo.batch_size)
     rec["buffer_ms"] = rec.pop("buffer_add_ms") + rec.pop("buffer_sample_ms")
-    update_call_ms = 1e3 * statistics.median(updates)
-    flops = gemm_flops(gemms)
     floor_ms = flops / (rate * 1e9) * 1e3
     rec.update(
         library="egac", algo=spec["algo"], variant=spec.get("variant", "paper"),
@@ -321,7 +336,7 @@ def measure_egac(spec: dict[str, Any]) -> dict[str, Any]:
         update_call_ms=update_call_ms, updates_timed=len(updates),
         update_mflop=flops / 1e6, gemm_gflops=rate, gemm_gflops_before=rate_before,
         gemm_gflops_after=rate_after, floor_ms=floor_ms, x_floor=update_call_ms / floor_ms,
-        gemm_ms=gemm_list_ms(gemms), act1_us=1e6 * act1_s,
+        gemm_ms=gemm_ms, act1_us=1e6 * act1_s,
         act1_explore_us=1e6 * act1_explore_s,
         first_update_s=timers["update"].calls[0][1],
         first_env_step_s=timers["env"].calls[0][1],
@@ -382,14 +397,14 @@ def measure_threshold(spec: dict[str, Any]) -> dict[str, Any]:
 
 # ------------------------------------------------------------------------ SB3 side
 def measure_sb3(spec: dict[str, Any]) -> dict[str, Any]:
-    """Train SB3's DDPG or SAC on ``egac/ARA-v0`` with egac's settings; its record."""
+    """Train SB3's DDPG, TD3 or SAC on ``egac/ARA-v0`` with egac's settings; its record."""
     import dataclasses
 
     import gymnasium
     import numpy as np
     import stable_baselines3
     import torch
-    from stable_baselines3 import DDPG, SAC
+    from stable_baselines3 import DDPG, SAC, TD3
     from stable_baselines3.common.noise import NormalActionNoise
 
     import egac  # noqa: F401  (registers egac/ARA-v0)
@@ -416,6 +431,13 @@ def measure_sb3(spec: dict[str, Any]) -> dict[str, Any]:
         sigma = a.noise_scale / math.sqrt(3.0) / cfg.env.action_bound
         model = DDPG("MlpPolicy", env, action_noise=NormalActionNoise(
             np.zeros(act_dim), sigma * np.ones(act_dim)), **common)
+    elif spec["algo"] == "td3":
+        # egac's TD3 keys are SB3's (fractions of b = SB3's normalised actions); its
+        # Gaussian exploration noise is in action units.
+        model = TD3("MlpPolicy", env, action_noise=NormalActionNoise(
+            np.zeros(act_dim), a.noise_scale / cfg.env.action_bound * np.ones(act_dim)),
+            policy_delay=a.policy_delay, target_policy_noise=a.target_policy_noise,
+            target_noise_clip=a.target_noise_clip, **common)
     else:
         model = SAC("MlpPolicy", env, ent_coef="auto", **common)
     rate_before = gemm_rate(a.batch_size)
@@ -432,19 +454,19 @@ def measure_sb3(spec: dict[str, Any]) -> dict[str, Any]:
     rate = statistics.median([rate_before, rate_after])
     obs_dim = env.observation_space.shape[0]
     critic = critic_layers(obs_dim, act_dim, [], [], arch)
-    gemms = update_gemms(spec["algo"], obs_dim, act_dim, arch, critic, a.batch_size)
-    flops = gemm_flops(gemms)
+    update_call_ms, flops, gemm_ms = per_update(
+        spec["algo"], getattr(a, "policy_delay", 1), updates, obs_dim, act_dim, arch, critic,
+        a.batch_size)
     floor_ms = flops / (rate * 1e9) * 1e3
-    update_call_ms = 1e3 * statistics.median(updates)
     rec.update(
         library="sb3", algo=spec["algo"], variant="sb3", num_envs=1, utd=1.0,
         batch_size=a.batch_size, learning_starts=a.learning_starts,
         env_compile=bool(spec["env_compile"]), actor=shape([obs_dim, *arch, act_dim]),
-        critic=critic_shape(obs_dim, act_dim, [], [], arch, spec["algo"] == "sac"),
+        critic=critic_shape(obs_dim, act_dim, [], [], arch, spec["algo"] in ("sac", "td3")),
         dropout=0.0, update_call_ms=update_call_ms, updates_timed=len(updates),
         update_mflop=flops / 1e6, gemm_gflops=rate, gemm_gflops_before=rate_before,
         gemm_gflops_after=rate_after, floor_ms=floor_ms, x_floor=update_call_ms / floor_ms,
-        gemm_ms=gemm_list_ms(gemms), act1_us=1e6 * act1_s,
+        gemm_ms=gemm_ms, act1_us=1e6 * act1_s,
         first_update_s=timers["update"].calls[0][1],
         first_env_step_s=timers["env"].calls[0][1],
         sb3=stable_baselines3.__version__, overrides=[],
@@ -484,8 +506,8 @@ def make_specs(args: argparse.Namespace) -> list[dict[str, Any]]:
     if "egac" in args.libraries:
         for algo in args.algos:
             for variant in args.variants:
-                if algo == "sac" and variant == "nodrop":
-                    continue  # SAC's dropout is 0 already: the same run as "paper"
+                if algo in ("sac", "td3") and variant == "nodrop":
+                    continue  # dropout is 0 already: the same run as "paper"
                 for update, n, utd in itertools.product(args.updates, args.num_envs, args.utd):
                     specs.append({**common, "library": "egac", "algo": algo,
                                   "variant": variant, "update": update, "num_envs": n,

@@ -68,18 +68,23 @@ def _critic_action_backward(b: int, c: dict) -> list[Gemm]:
 
 
 def update_gemms(algo: str, obs_dim: int, act_dim: int, actor_hidden: Sequence[int],
-                 critic: dict[str, list[tuple[int, int]]], batch: int) -> list[Gemm]:
-    """The matrix products of one update of ``algo`` (``ddpg``/``egac`` or ``sac``)."""
+                 critic: dict[str, list[tuple[int, int]]], batch: int,
+                 actor_step: bool = True) -> list[Gemm]:
+    """The matrix products of one update of ``algo`` (``ddpg``/``egac``, ``td3`` or
+    ``sac``); for TD3 an update with the actor step, or without (``actor_step=False``)."""
     trunk = _chain([obs_dim, *actor_hidden])
     width = actor_hidden[-1] if actor_hidden else obs_dim
-    if algo in ("ddpg", "egac"):
+    if algo in ("ddpg", "egac", "td3"):
+        n_critics = 2 if algo == "td3" else 1
         actor = [*trunk, (width, act_dim)]
-        target = _forward(batch, actor) + _critic_forward(batch, critic)
-        q_loss = _critic_forward(batch, critic) + _critic_loss_backward(batch, critic)
+        target = _forward(batch, actor) + n_critics * _critic_forward(batch, critic)
+        q_loss = n_critics * (_critic_forward(batch, critic)
+                              + _critic_loss_backward(batch, critic))
+        # The actor loss scores μ(s) with one critic (TD3: the first).
         pi_loss = (_forward(batch, actor) + _critic_forward(batch, critic)
                    + _critic_action_backward(batch, critic)
                    + _weight_grads(batch, actor) + _input_grads(batch, actor, first=False))
-        return target + q_loss + pi_loss
+        return target + q_loss + (pi_loss if actor_step else [])
     if algo == "sac":
         # Mean and log-std heads; a' ~ π(s') for the target comes from the online policy.
         heads = [(width, act_dim), (width, act_dim)]

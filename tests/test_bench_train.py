@@ -123,6 +123,23 @@ def test_update_gemms_count_the_ddpg_update_of_sb3_shapes(bench):
     assert flops == 2 * 100 * (target + q_loss + pi_loss)
 
 
+def test_td3_updates_count_twin_critics_and_the_actor_step_once(bench):
+    critic = bench.critic_layers(9, 3, [], [], [256, 256, 256])
+    args = (9, 3, [256, 256, 256], critic, 100)
+    actor_mac = 9 * 256 + 2 * 256 * 256 + 256 * 3
+    critic_mac = 12 * 256 + 2 * 256 * 256 + 256
+    q_loss = critic_mac + critic_mac + (critic_mac - 12 * 256)
+    td3_part = bench.gemm_flops(bench.update_gemms("td3", *args, actor_step=False))
+    assert td3_part == 2 * 100 * (actor_mac + 2 * critic_mac + 2 * q_loss)  # twin critics
+    ddpg = bench.gemm_flops(bench.update_gemms("ddpg", *args))
+    ddpg_part = bench.gemm_flops(bench.update_gemms("ddpg", *args, actor_step=False))
+    td3 = bench.gemm_flops(bench.update_gemms("td3", *args))
+    assert td3 - td3_part == ddpg - ddpg_part  # the actor loss scores with one critic
+    # Per update over a cycle of policy_delay = 2: the mean of the two kinds of update.
+    ms, flops, _ = bench.per_update("td3", 2, [0.001, 0.003], *args)
+    assert ms == 2.0 and flops == (td3 + td3_part) / 2
+
+
 def test_unknown_library_and_bad_pairs_are_refused(bench):
     with pytest.raises(SystemExit):
         bench.main(["--libraries", "egac,rllib"])
