@@ -74,9 +74,10 @@ How it measures:
   steps it took. These runs use ``--threshold-variant`` (default ``nodrop``, egac's
   defaults), egac's own warm-up (``algo.learning_starts``, or
   ``--threshold-learning-starts``) and the compiled update.
-- ``--updates compiled,eager`` (default both): egac rows with the compiled update
-  (``algo.compile=true``, the library default, egac/algos/fast.py) and the eager one, side
-  by side; ``update_compile_s`` is the first compiled update's wall time.
+- ``--updates compiled,eager`` (default both): egac rows with the update compiled
+  (``algo.compile=true``, the library default, egac/algos/functional.py) and uncompiled
+  (``eager``: the same function run as is), side by side; ``update_compile_s`` is the first
+  compiled update's wall time.
 
 Timings on a shared machine are noisy: compare records of one run, read ``loadavg`` and
 ``gemm_gflops`` (which falls when other processes share the core) before comparing runs,

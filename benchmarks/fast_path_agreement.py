@@ -1,7 +1,8 @@
 """Do runs with the compiled update learn as runs with the eager update do? (issue 6)
 
-The compiled update (``algo.compile=true``, egac/algos/fast.py) computes the eager update
-to floating-point rounding, not bit for bit, so two runs of one seed drift apart over
+The compiled update (``algo.compile=true``, egac/algos/functional.py) computes what the
+uncompiled one (``algo.compile=false``; before the single-update rewrite, the autograd +
+``torch.optim`` update) computes to floating-point rounding, not bit for bit, so two runs of one seed drift apart over
 thousands of updates (chaotically: Adam turns rounding noise in near-zero gradients into
 steps of size lr). The claim to check is therefore statistical: over seeds, the two paths
 give the same learning curves. This script compares two sets of training runs — any run

@@ -42,7 +42,7 @@ TINY = [
     "algo.batch_size=32",
     "algo.learning_starts=64",
     "algo.buffer_size=1000",
-    "algo.compile=false",  # a one-off compile of seconds for 300 updates (tests/test_fast.py)
+    "algo.compile=false",  # a one-off compile of seconds for 300 updates (tests/test_functional.py)
 ]
 # Two envs, a fractional UTD and dropout: resume must restore the batched env, the update
 # accumulator and the global RNG that dropout draws from.
