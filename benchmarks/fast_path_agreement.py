@@ -2,11 +2,12 @@
 
 The compiled update (``algo.compile=true``, egac/algos/functional.py) computes what the
 uncompiled one (``algo.compile=false``; before the single-update rewrite, the autograd +
-``torch.optim`` update) computes to floating-point rounding, not bit for bit, so two runs of one seed drift apart over
-thousands of updates (chaotically: Adam turns rounding noise in near-zero gradients into
-steps of size lr). The claim to check is therefore statistical: over seeds, the two paths
-give the same learning curves. This script compares two sets of training runs — any run
-or sweep directories that :func:`egac.analysis.load` reads, one per path — on
+``torch.optim`` update) computes to floating-point rounding, not bit for bit, so two runs
+of one seed drift apart over thousands of updates (chaotically: Adam turns rounding noise
+in near-zero gradients into steps of size lr). The claim to check is therefore statistical:
+over seeds, the two paths give the same learning curves. This script compares two sets of
+training runs — any run or sweep directories that :func:`egac.analysis.load` reads, one per
+path — on
 
 - steps and wall time to a return threshold (four-episode groups, censored runs kept at
   their budget), IQM per path with a 95% stratified-bootstrap interval, and the ratio
