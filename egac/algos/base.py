@@ -129,6 +129,11 @@ class OffPolicyConfig:
     """Run each update as one ``torch.compile`` d graph (egac/algos/functional.py): the
     same arithmetic to rounding, a one-off compile of some seconds; it runs uncompiled,
     with a warning, if compiling fails."""
+    cuda_graphs: bool = False
+    """On CUDA, also capture the compiled update as a CUDA graph (inductor's cudagraphs,
+    as ``torch.compile(mode="reduce-overhead")``), replayed at each update with one launch:
+    the optimiser state is marked as static addresses. Ignored on the CPU and without
+    ``compile``."""
 
     def validate(self, prefix: str = "algo") -> None:
         """Raise ``ConfigError("<prefix>.<key>: ...")`` for the first bad value."""
@@ -244,7 +249,16 @@ class OffPolicyLearner(Learner):
         self.generator.manual_seed(seed)
         self._learning_starts = cfg.learning_starts
         self._gamma, self._tau = cfg.gamma, cfg.tau
-        self._step = Step(self._update, f"{self.NAME} update", compile=cfg.compile)
+        cuda_graphs = cfg.cuda_graphs and cfg.compile and self.device.type == "cuda"
+        if cuda_graphs:
+            # Mutated inputs must keep their addresses for a graph to be replayed; the
+            # parameters (nn.Parameter) are static already, Adam's tensors are not.
+            for opt in self.optimisers.values():
+                if opt is not None:
+                    for t in (*opt.exp_avg, *opt.exp_avg_sq, opt.step):
+                        torch._dynamo.mark_static_address(t)
+        self._step = Step(self._update, f"{self.NAME} update", compile=cfg.compile,
+                          cuda_graphs=cuda_graphs)
 
     # ------------------------------------------------------------------------- building
     def build_networks(self) -> dict[str, nn.Module]:

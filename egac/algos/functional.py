@@ -32,6 +32,7 @@ from typing import Any
 
 import torch
 from torch import Tensor
+from torch.utils._pytree import tree_map
 
 log = logging.getLogger(__name__)
 
@@ -142,6 +143,10 @@ class Step:
             another batch shape) — it warns once, naming the error, and runs ``fn``
             uncompiled from then on. With ``fullgraph=True`` a graph that cannot be
             captured fails before any of it runs, so no half-done update is left behind.
+        cuda_graphs: with ``compile``, replay the compiled graph as a CUDA graph (CUDA
+            tensors only; the caller marks mutated non-parameter inputs static). Each call
+            starts a new graph step and returns copies of the graph's outputs, which the
+            next replay overwrites.
 
     ``compile_seconds`` is the wall time of the first compiled call (tracing, compiling and
     one step); ``compiled`` says whether the compiled graph is in use.
@@ -153,10 +158,12 @@ class Step:
     graph of its own, so a notebook or test session comparing configurations needs more;
     with ``fullgraph=True`` the limit would otherwise fail the compile (and fall back)."""
 
-    def __init__(self, fn: Callable[..., Any], name: str, compile: bool = True) -> None:
+    def __init__(self, fn: Callable[..., Any], name: str, compile: bool = True,
+                 cuda_graphs: bool = False) -> None:
         self._fn = fn
         self.name = name
         self.compiled = compile
+        self.cuda_graphs = compile and cuda_graphs
         self.compile_seconds: float | None = None
         self._compiled: Callable[..., Any] | None = None
         if compile:
@@ -165,8 +172,10 @@ class Step:
             # dynamic=False: one graph per batch shape. The code object is shared by every
             # learner of a class, and a second batch size would otherwise turn on dynamic
             # shapes, which dropout does not support (torch 2.13).
-            self._compiled = torch.compile(fn, fullgraph=True, dynamic=False,
-                                           options=dict(COMPILE_OPTIONS))
+            options: dict[str, Any] = dict(COMPILE_OPTIONS)
+            if cuda_graphs:
+                options["triton.cudagraphs"] = True  # what mode="reduce-overhead" sets
+            self._compiled = torch.compile(fn, fullgraph=True, dynamic=False, options=options)
 
     def __call__(self, *args: Any) -> Any:
         if not self.compiled or self._compiled is None:
@@ -176,7 +185,11 @@ class Step:
         try:
             # Every call is guarded, not only the first: a later call may compile a new
             # graph and fail there.
+            if self.cuda_graphs:
+                torch.compiler.cudagraph_mark_step_begin()
             out = self._compiled(*args)
+            if self.cuda_graphs:
+                out = tree_map(lambda x: x.clone() if isinstance(x, Tensor) else x, out)
         except Exception as err:  # any compiler failure falls back to the plain update
             self.compiled = False
             log.warning("%s: torch.compile failed (%s: %s); running the update uncompiled "
