@@ -128,10 +128,25 @@ def _algo_schema(name: str, cls: type) -> type:
     return schema
 
 
+def _config_schema() -> DictConfig:
+    """:class:`Config` with ``algo`` an open node that holds only ``name: ???``.
+
+    In a multirun Hydra composes the sweep's own config without the swept groups, so with
+    ``-m +algo=ddpg,sac algo.compile=false`` it applies ``algo.compile`` where no learner
+    is chosen yet; an open node takes the key there (the jobs compose their learner's
+    typed node as a single run does). A typo in an ``algo`` key then passes Hydra, and
+    :func:`validate` names it as an unknown key; ``name: ???`` is how it sees that no
+    ``+algo=`` was given.
+    """
+    schema = OmegaConf.structured(Config)
+    schema.algo = DictConfig({"name": MISSING}, flags={"struct": False})
+    return schema
+
+
 def register_configs() -> None:
     """Store the schema nodes the YAML files build on (idempotent)."""
     cs = ConfigStore.instance()
-    cs.store(name="config_schema", node=Config)
+    cs.store(name="config_schema", node=_config_schema())
     for name, spec in ALGOS.items():
         cs.store(name=f"_schema_algo_{name}", node=_algo_schema(name, spec.config))
 
@@ -196,7 +211,8 @@ def validate(cfg: DictConfig | Config) -> Config:
     """
     if isinstance(cfg, Config):
         cfg = OmegaConf.structured(cfg)
-    if "algo" not in cfg or OmegaConf.is_missing(cfg, "algo"):
+    if ("algo" not in cfg or OmegaConf.is_missing(cfg, "algo")
+            or OmegaConf.is_missing(cfg.algo, "name")):
         raise ConfigError(f"algo: {missing_algo_message()}")
     check_known_keys(cfg, Config)
     missing = sorted(OmegaConf.missing_keys(cfg))

@@ -170,11 +170,17 @@ def test_wrong_type_fails_naming_the_key(override: str, key: str) -> None:
     assert re.search(rf"full_key: {re.escape(key)}\b", error_text(e.value))
 
 
-@pytest.mark.parametrize("override", ["algo.lr_acter=0.1", "train.totl_steps=5"])
-def test_unknown_key_fails_naming_it(override: str) -> None:
+def test_unknown_key_fails_naming_it() -> None:
     with pytest.raises(ConfigCompositionException) as e:
-        make(override)
-    assert override.split("=")[0].split(".")[-1] in error_text(e.value)
+        make("train.totl_steps=5")
+    assert "totl_steps" in error_text(e.value)
+
+
+def test_unknown_algo_key_fails_in_validate_naming_it() -> None:
+    """``algo`` is an open node (a sweep's shared ``algo.*`` overrides need it), so a typo
+    there gets past Hydra; validate names it."""
+    with pytest.raises(ConfigError, match=r"^algo\.lr_acter: unknown key"):
+        validate(make("algo.lr_acter=0.1"))
 
 
 def test_added_unknown_key_fails_in_validate() -> None:

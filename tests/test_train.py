@@ -132,7 +132,7 @@ def test_cfg_job_and_help_work(cli) -> None:  # type: ignore[no-untyped-def]
     assert "+algo=<name>" in helped.stdout
     assert "algo: ddpg, egac, sac" in helped.stdout  # the group's choices, not the schema nodes
     assert "_schema" not in helped.stdout
-    assert "algo: ???" in helped.stdout  # the config shown without a learner chosen
+    assert "name: ???" in helped.stdout  # the config shown without a learner chosen
     assert not (cwd / "outputs").exists()
 
 
@@ -194,6 +194,29 @@ def test_multirun_names_run_dirs_from_the_overrides(tmp_path: Path) -> None:
         assert "train/ent_coef" in scalars(run)
         assert (run / "checkpoints" / "step_000000100.pt").exists()
         assert (run / "episodes.csv").exists()
+
+
+def test_multirun_over_algos_takes_shared_algo_overrides(tmp_path: Path) -> None:
+    """``-m +algo=a,b algo.key=v``: Hydra applies ``algo.key`` to the sweep's own config,
+    composed before any learner is chosen; every job must still get it."""
+    settings = [o for o in TINY if not o.startswith(("train.total_steps", "train.checkpoint"))]
+    settings += ["train.total_steps=100", "train.checkpoint_interval=0", "algo.dropout=0.5"]
+    proc = train_cli("-m", "+algo=ddpg,sac,egac", *settings, "hydra.sweep.dir=sweep",
+                     "hydra.sweep.subdir=${hydra.job.num}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    jobs = sorted((tmp_path / "sweep").glob("[0-9]"))
+    seen = {}
+    for job in jobs:
+        algo = load_checkpoint(job / "checkpoints" / "step_000000100.pt")["config"]["algo"]
+        seen[algo["name"]] = (algo["dropout"], algo["compile"], algo["actor_hidden"])
+    assert seen == {name: (0.5, False, [32, 32, 32]) for name in ("ddpg", "sac", "egac")}
+
+
+def test_algo_override_without_algo_says_how_to_choose(tmp_path: Path) -> None:
+    proc = train_cli("algo.compile=false", "hydra.run.dir=run", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "no learner chosen" in proc.stderr and "+algo=<name>" in proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "run" / "episodes.csv").exists()
 
 
 def test_fresh_run_refuses_a_used_run_dir(ddpg_run: Path) -> None:
