@@ -78,6 +78,8 @@ class TrainConfig:
     """Put the replay buffer in checkpoints too (needed for an exact resume)."""
     progress_bar: bool = True
     """Show a tqdm bar with steps/s and the recent mean return."""
+    final_eval_episodes: int = 64
+    """Held-out episodes for the trained policy, random and the encourager at the end (0: off)."""
 
     def validate(self, prefix: str = "train") -> None:
         check(self.total_steps >= 1, f"{prefix}.total_steps",
@@ -90,6 +92,8 @@ class TrainConfig:
               f"must be >= 1, got {self.stats_window}")
         check(self.checkpoint_interval >= 0, f"{prefix}.checkpoint_interval",
               f"must be >= 0 (0: only at the end), got {self.checkpoint_interval}")
+        check(self.final_eval_episodes >= 0, f"{prefix}.final_eval_episodes",
+              f"must be >= 0 (0: no final evaluation), got {self.final_eval_episodes}")
 
 
 @dataclass

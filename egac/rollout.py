@@ -26,6 +26,7 @@ import pandas as pd
 import torch
 from torch import Tensor
 
+from egac.algos.guide import Encourager, EncouragerConfig
 from egac.config import Config
 from egac.sim.env import ACT_DIM, ARAEnv
 
@@ -128,3 +129,27 @@ def deterministic_policy(learner: Any, step: int) -> Policy:
     """A learner's policy without exploration (``act(obs, step, explore=False)``: no noise,
     and for Eg-ac no guide), at training step ``step``."""
     return lambda obs: learner.act(obs, step, explore=False)
+
+
+def compare_with_baselines(cfg: Config, learner: Any, step: int, episodes: int,
+                           device: str | torch.device = "cpu") -> dict[str, dict[str, float]]:
+    """The trained policy alone (:func:`deterministic_policy`), uniform random actions and
+    the encourager alone, each on the same ``episodes`` held-out episodes of ``cfg``'s task
+    (one per env, :data:`EVAL_SEED`): ``{"policy" | "random" | "encourager":
+    Episodes.summary()}``.
+
+    The encourager uses the learner's θᴱ where it has one (Eg-ac), else the paper's
+    defaults. The envs run uncompiled: a compile for a new batch shape would cost far
+    more than these few hundred steps.
+    """
+    theta = getattr(getattr(cfg.algo, "encourager", None), "theta_e", None)
+    enc_cfg = EncouragerConfig(theta_e=list(theta)) if theta is not None else EncouragerConfig()
+    bound = cfg.env.action_bound
+    policies: dict[str, Policy] = {
+        "policy": deterministic_policy(learner, step),
+        "random": random_policy(bound),
+        "encourager": Encourager(enc_cfg, bound),
+    }
+    return {name: rollout(policy, evaluation_env(cfg, episodes, device=device,
+                                                 compile=False)).summary()
+            for name, policy in policies.items()}

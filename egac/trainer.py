@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import torch
 from torch import Tensor
 from tqdm import tqdm
@@ -65,6 +66,7 @@ from egac.checkpoint import (
 )
 from egac.config import ALGOS, Config, resolve_device, to_primitive
 from egac.logger import Logger, flatten_hparams
+from egac.rollout import EVAL_SEED, compare_with_baselines
 from egac.sim.env import ARAEnv
 
 log = logging.getLogger(__name__)
@@ -93,6 +95,9 @@ class TrainResult:
     """The final ``rollout/*`` means."""
     stopped_early: bool = False
     """A callback stopped the run before ``train.total_steps``."""
+    final_eval: dict[str, dict[str, float]] | None = None
+    """``train.final_eval_episodes`` held-out episodes of the trained policy, random and
+    the encourager (:func:`egac.rollout.compare_with_baselines`); None when off."""
 
 
 class Callback:
@@ -373,6 +378,59 @@ class Trainer:
         path = self.save()
         return _stops([c.on_checkpoint(self, path) for c in self.callbacks])
 
+    def _first_compiled_update(self, bar: tqdm, batch_size: int, step: int
+                               ) -> dict[str, Tensor]:
+        """The first update, which compiles it: said in the log and the bar, and timed."""
+        log.info("compiling the update (one-off, ~30 s; algo.compile=false skips it)")
+        bar.set_description(f"{self.cfg.algo.name} (compiling the update…)")
+        t0 = time.perf_counter()
+        metrics = self.learner.update(self.buffer.sample(batch_size), step)
+        if getattr(self.learner, "compile_seconds", None) is not None:
+            log.info("compiled the update in %.1f s", time.perf_counter() - t0)
+        else:  # the step has warned why; the run goes on uncompiled
+            log.info("the update runs uncompiled (%.1f s)", time.perf_counter() - t0)
+        bar.set_description(self.cfg.algo.name)
+        return metrics
+
+    # ------------------------------------------------------------------ final evaluation
+    EVAL_COLUMNS = (("success", "success_rate", "success"),
+                    ("error", "final_error", "final error [m]"),
+                    ("length", "ep_len", "episode length"),
+                    ("return", "ep_rew_mean", "return"))
+    """(summary key, TensorBoard / CSV name, table heading) of each final-eval measure."""
+
+    def final_evaluation(self) -> dict[str, dict[str, float]]:
+        """The trained policy alone (no exploration, no guide) beside random actions and the
+        encourager on ``train.final_eval_episodes`` held-out episodes: a table in the log,
+        ``final_eval.csv`` in the run dir and ``eval/*`` scalars (``eval/success_rate`` ...
+        for the policy, ``eval/random/*`` and ``eval/encourager/*`` for the baselines).
+
+        The training curve alone misleads: early on Eg-ac's guide does most of the work, so
+        its training success falls when the actor takes over, whatever the actor learned.
+        """
+        n = self.cfg.train.final_eval_episodes
+        t0 = time.perf_counter()
+        results = compare_with_baselines(self.cfg, self.learner, self.global_step, n,
+                                         self.device)
+        rows = [{"policy": name, "step": self.global_step, "episodes": n,
+                 **{col: summary[key] for key, col, _ in self.EVAL_COLUMNS}}
+                for name, summary in results.items()]
+        pd.DataFrame(rows).to_csv(self.run_dir / "final_eval.csv", index=False)
+        scalars = {}
+        for name, summary in results.items():
+            prefix = "eval/" if name == "policy" else f"eval/{name}/"
+            scalars.update({prefix + col: summary[key] for key, col, _ in self.EVAL_COLUMNS})
+        self.logger.log_scalars(self.global_step, scalars)
+        heads = [head for _, _, head in self.EVAL_COLUMNS]
+        lines = [f"{'':<12}" + "".join(f"{h:>17}" for h in heads)]
+        lines += [f"{name:<12}" + "".join(f"{summary[key]:>17.3f}"
+                                          for key, _, _ in self.EVAL_COLUMNS)
+                  for name, summary in results.items()]
+        log.info("final evaluation at step %d: %d held-out episodes (env seed %d) each, "
+                 "the policy without exploration or guide (%.1f s)\n%s", self.global_step,
+                 n, EVAL_SEED, time.perf_counter() - t0, "\n".join(lines))
+        return results
+
     # ------------------------------------------------------------------ the loop
     def train(self) -> TrainResult:
         """Run until ``train.total_steps`` or a callback stops it; checkpoints at intervals
@@ -386,6 +444,9 @@ class Trainer:
         # returns in the logs stay the env's own Eq. 35 returns, comparable across learners.
         transform_reward = getattr(learner, "transform_reward", None)
         callbacks = self.callbacks
+        # The first update of a process compiles (algo.compile): tens of seconds in which
+        # the bar would otherwise look frozen.
+        announce_compile = bool(getattr(self.cfg.algo, "compile", False))
         stop = False
         step_start, t_start = self.global_step, time.perf_counter()
         obs = self.obs
@@ -413,7 +474,11 @@ class Trainer:
                     k = int(self.pending_updates)
                     self.pending_updates -= k
                     for _ in range(k):
-                        metrics = learner.update(buffer.sample(batch_size), step)
+                        if announce_compile:
+                            announce_compile = False
+                            metrics = self._first_compiled_update(bar, batch_size, step)
+                        else:
+                            metrics = learner.update(buffer.sample(batch_size), step)
                         for name, value in metrics.items():
                             acc = self._acc.get(name)
                             self._acc[name] = value if acc is None else acc + value
@@ -436,9 +501,12 @@ class Trainer:
                     break
             else:
                 self._checkpoint()
+            bar.close()  # the table below prints under a finished bar, not into it
+            final_eval = self.final_evaluation() if tc.final_eval_episodes else None
         finally:
             bar.close()
             self.logger.close()
         return TrainResult(self.run_dir, self.global_step, self.logger.episodes, self.updates,
                            self.last_checkpoint, self.logger.rollout_stats(),
-                           stopped_early=stop and self.global_step < total)
+                           stopped_early=stop and self.global_step < total,
+                           final_eval=final_eval)

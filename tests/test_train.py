@@ -6,8 +6,9 @@ import os
 import re
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 import pytest
@@ -411,3 +412,66 @@ def test_non_finite_stops_the_run_and_keeps_the_last_good_checkpoint(
     assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["step_000000100.pt"]
     load_checkpoint(tmp_path / "checkpoints" / "step_000000100.pt")  # still readable
     assert (tmp_path / "episodes.csv").exists()
+
+
+# --------------------------------------------------------------------------- the run's result
+def test_a_run_ends_with_the_policy_beside_random_and_the_encourager(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    cfg = compose_config(["+algo=ddpg", *TINY, "train.final_eval_episodes=8"])
+    with caplog.at_level("INFO", logger="egac.trainer"):
+        result = Trainer(cfg, tmp_path).train()
+    assert set(result.final_eval) == {"policy", "random", "encourager"}
+    table = pd.read_csv(tmp_path / "final_eval.csv")
+    assert list(table["policy"]) == ["policy", "random", "encourager"]
+    assert (table["episodes"] == 8).all() and (table["step"] == 400).all()
+    # The encourager alone solves the task (tests/test_guide.py); its row says so.
+    enc = table.set_index("policy").loc["encourager"]
+    assert enc["success_rate"] == 1.0 and enc["final_error"] <= 0.05
+    assert enc["ep_len"] == pytest.approx(result.final_eval["encourager"]["length"])
+    logged = scalars(tmp_path)
+    for tag in ("eval/success_rate", "eval/final_error", "eval/ep_len",
+                "eval/random/success_rate", "eval/encourager/final_error"):
+        assert list(logged[tag]) == [400], tag
+    assert "final evaluation at step 400" in caplog.text and "encourager" in caplog.text
+
+
+def test_final_eval_episodes_zero_skips_the_evaluation(tmp_path: Path) -> None:
+    cfg = compose_config(["+algo=ddpg", *TINY, "train.total_steps=100",
+                          "train.final_eval_episodes=0"])
+    assert Trainer(cfg, tmp_path).train().final_eval is None
+    assert not (tmp_path / "final_eval.csv").exists()
+    assert not any(t.startswith("eval/") for t in scalars(tmp_path))
+
+
+def _compiled_trainer(tmp_path: Path, compiled: Callable[..., Any]) -> Trainer:
+    """A trainer with algo.compile=true whose compiled update is ``compiled`` (not a real
+    compile of tens of seconds: what is tested is what the trainer says around it)."""
+    cfg = compose_config(["+algo=ddpg", *TINY, "algo.compile=true", "train.total_steps=100",
+                          "train.final_eval_episodes=0"])
+    trainer = Trainer(cfg, tmp_path)
+    trainer.learner._step._compiled = compiled
+    return trainer
+
+
+def test_the_first_compiled_update_is_announced_and_timed(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    trainer = _compiled_trainer(tmp_path, lambda *args: trainer.learner._step._fn(*args))
+    with caplog.at_level("INFO", logger="egac.trainer"):
+        trainer.train()
+    said = [r.getMessage() for r in caplog.records]
+    start = said.index("compiling the update (one-off, ~30 s; algo.compile=false skips it)")
+    assert re.fullmatch(r"compiled the update in \d+\.\d s", said[start + 1])
+    assert sum(m.startswith("compiling") for m in said) == 1  # once, not per update
+    assert trainer.learner.compile_seconds is not None
+
+
+def test_a_failed_compile_is_reported_and_the_run_goes_on(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    def failing(*args: Any) -> Any:
+        raise RuntimeError("no compiler here")
+
+    trainer = _compiled_trainer(tmp_path, failing)
+    with caplog.at_level("INFO"):
+        result = trainer.train()
+    assert result.updates > 0 and "no compiler here" in caplog.text
+    assert re.search(r"the update runs uncompiled \(\d+\.\d s\)", caplog.text)
