@@ -8,7 +8,10 @@ STAMP  := $(VENV)/.installed
 # The CPU wheel; pip takes it from the local wheel cache where there is one.
 TORCH_SPEC ?= torch==2.13.0
 # `make train` is a short run; the paper trains N = 20000 steps (make train TRAIN_STEPS=20000).
-TRAIN_STEPS ?= 2000
+# 3000 steps (Eg-ac's guide until its cutoff, then the actor evaluated alone) is the
+# shortest run measured whose policy clearly beats random: success 1.00 vs 0.19 on held-out
+# episodes, 2 min 8 s on the 2-core CPU shared with three busy jobs (2000 steps: 0.44).
+TRAIN_STEPS ?= 3000
 
 .PHONY: venv train test lint bench clean
 venv: $(STAMP)
