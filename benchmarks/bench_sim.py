@@ -88,6 +88,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         f"up to {SYNC_MAX_NUM_ENVS}); empty string: none")
     p.add_argument("--sync-steps", type=int, default=None,
                    help="timed steps of the SyncVectorEnv runs (default: min(--steps, 10))")
+    p.add_argument("--gym-env", action=argparse.BooleanOptionalAction, default=True,
+                   help="also time one step of gymnasium.make('egac/ARA-v0'), the single "
+                        "env an SB3 user trains on (default: on)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch.set_num_threads for every run (default: torch's choice)")
     p.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=True,
@@ -174,6 +177,21 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
             sim.check_finite = False
         envs.reset(seed=0)
         step = lambda i: envs.step(pool_np[i % ACTION_POOL])  # noqa: E731
+    elif spec["backend"] == "gym_env":
+        if mode != "eager" or n != 1:
+            raise ValueError("the gym_env backend is one env, eager")
+        import egac  # noqa: F401  (registers egac/ARA-v0)
+
+        # As a user gets it: gymnasium's wrappers included, reset after an episode's end.
+        single = gymnasium.make("egac/ARA-v0", env_cfg={"substeps": substeps}, device=device)
+        sims = [single.unwrapped.sim]
+        sims[0].check_finite = False
+        single.reset(seed=0)
+
+        def step(i: int) -> None:
+            _, _, terminated, truncated, _ = single.step(pool_np[i % ACTION_POOL][0])
+            if terminated or truncated:
+                single.reset()
     else:
         raise ValueError(f"unknown backend {spec['backend']!r}")
 
@@ -256,6 +274,10 @@ def format_table(records: list[dict[str, Any]]) -> str:
     ratios = [(r["device"], r["num_envs"], native[(r["device"], r["num_envs"])]["steps_per_s"]
                / r["steps_per_s"]) for r in ok
               if r["backend"] == "gym_sync" and (r["device"], r["num_envs"]) in native]
+    single = [r for r in ok if r["backend"] == "gym_env"]
+    for r in single:
+        lines += ["", f"gymnasium.make('egac/ARA-v0') on {r['device']}: {r['step_ms']:.3f} "
+                      f"ms per step (goal <= 0.3 ms)"]
     if ratios:
         lines += ["", "native eager / gym_sync steps per second:"]
         lines += [f"  {d:<6} num_envs={n:<6} {x:8.1f}x" for d, n, x in ratios]
@@ -296,6 +318,9 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
                        "steps": args.steps, **common} for n in args.num_envs]
         specs += [{"backend": "gym_sync", "num_envs": n, "mode": "eager", "device": device,
                    "steps": sync_steps, **common} for n in sync_sizes]
+        if args.gym_env:
+            specs.append({"backend": "gym_env", "num_envs": 1, "mode": "eager",
+                          "device": device, "steps": args.steps, **common})
 
     records, git = [], provenance.code_version()
     for spec in specs:

@@ -26,9 +26,10 @@ def test_tiny_run_writes_json_and_csv_records_with_every_field(bench, tmp_path, 
     records = json.loads(out_json.read_text())
     assert records == returned
     assert [r.get("error") for r in records] == [None] * len(records)
-    # Native batched env at both sizes, and the SyncVectorEnv of single envs beside it.
+    # Native batched env at both sizes, the SyncVectorEnv of single envs beside it, and the
+    # gymnasium single env a user makes with gymnasium.make.
     assert {(r["backend"], r["num_envs"]) for r in records} == {
-        ("native", 1), ("native", 8), ("gym_sync", 1), ("gym_sync", 8)}
+        ("native", 1), ("native", 8), ("gym_sync", 1), ("gym_sync", 8), ("gym_env", 1)}
     for r in records:
         assert set(r) >= FIELDS
         assert (r["mode"], r["device"], r["substeps"]) == ("eager", "cpu", 10)
@@ -40,6 +41,7 @@ def test_tiny_run_writes_json_and_csv_records_with_every_field(bench, tmp_path, 
     assert [int(row["num_envs"]) for row in rows] == [r["num_envs"] for r in records]
     table = capsys.readouterr().out
     assert "steps/s" in table and "native eager / gym_sync" in table
+    assert "gymnasium.make('egac/ARA-v0') on cpu:" in table
 
 
 def test_unknown_mode_is_refused(bench):
