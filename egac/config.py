@@ -33,7 +33,7 @@ from egac.algos.ddpg import DDPG, DDPGConfig
 from egac.algos.egac import EgAC, EgACConfig
 from egac.algos.sac import SAC, SACConfig
 from egac.algos.td3 import TD3, TD3Config
-from egac.checks import ConfigError, check
+from egac.checks import ConfigError, check, check_finite
 from egac.sim.config import DisturbanceConfig, EnvConfig, TargetConfig
 
 
@@ -54,6 +54,11 @@ ALGOS: dict[str, AlgoSpec] = {
     "td3": AlgoSpec(TD3Config, TD3),
 }
 """The learners ``+algo=<name>`` can choose; ``algo.name`` in the config is the key."""
+
+
+MAX_UPDATES_PER_STEP = 1000.0
+"""Bound of ``train.updates_per_step``: beyond it a run of the default length would take
+weeks, so a larger value is a typo, not a plan."""
 
 
 @dataclass
@@ -80,10 +85,14 @@ class TrainConfig:
     """Show a tqdm bar with steps/s and the recent mean return."""
 
     def validate(self, prefix: str = "train") -> None:
+        check_finite(self, prefix)
         check(self.total_steps >= 1, f"{prefix}.total_steps",
               f"must be >= 1, got {self.total_steps}")
         check(self.updates_per_step > 0, f"{prefix}.updates_per_step",
               f"must be > 0, got {self.updates_per_step}")
+        check(self.updates_per_step <= MAX_UPDATES_PER_STEP, f"{prefix}.updates_per_step",
+              f"must be <= {MAX_UPDATES_PER_STEP} (high-UTD methods use up to 20), "
+              f"got {self.updates_per_step}")
         check(self.log_interval >= 1, f"{prefix}.log_interval",
               f"must be >= 1, got {self.log_interval}")
         check(self.stats_window >= 1, f"{prefix}.stats_window",
@@ -210,6 +219,8 @@ def validate(cfg: DictConfig | Config) -> Config:
     if not isinstance(obj.algo, spec.config):
         raise ConfigError(f"algo.name: {name!r} needs a {spec.config.__name__} config, this one "
                           f"is a {type(obj.algo).__name__} (wrong algo YAML?)")
+    # NaN and inf first, whatever part they are in: a range check alone lets inf through.
+    check_finite(obj)
     obj.train.validate("train")
     obj.env.validate("env")
     obj.target.validate("target")
@@ -230,7 +241,26 @@ def validate(cfg: DictConfig | Config) -> Config:
     check(a.learning_starts < obj.train.total_steps, "algo.learning_starts",
           f"must be < train.total_steps ({obj.train.total_steps}) or nothing is learned, "
           f"got {a.learning_starts}")
+    check_env_and_scenario(obj.env, obj.target, obj.disturbance)
     return obj
+
+
+def check_env_and_scenario(env: EnvConfig, target: TargetConfig,
+                           disturbance: DisturbanceConfig) -> None:
+    """The checks across the env and the scenario it tracks (training's and evaluation's)."""
+    if env.action_mode == "delta_position":
+        # The commanded end effector moves at most action_bound per control period.
+        top = env.action_bound / env.control_dt
+        check(target.speed <= top, "target.speed",
+              f"must be <= env.action_bound / env.control_dt ({top:.3g} m/s, the fastest "
+              f"the arm is commanded to move), got {target.speed}")
+    if disturbance.kind == "base_sway":
+        # The sway's acceleration is held over a control period (evaluated at its middle);
+        # faster than the Nyquist frequency of the control rate it is aliased noise.
+        nyquist = 0.5 / env.control_dt
+        check(all(f < nyquist for f in disturbance.frequency), "disturbance.frequency",
+              f"must be below 1 / (2 env.control_dt) = {nyquist:.3g} Hz, got "
+              f"{list(disturbance.frequency)}")
 
 
 _DEVICE_RE = re.compile(r"auto|cpu|cuda(:\d+)?")

@@ -65,7 +65,7 @@ from egac.checkpoint import (
     latest_checkpoint,
     load_checkpoint,
 )
-from egac.checks import ConfigError, check
+from egac.checks import ConfigError, check, check_finite
 from egac.config import (
     ALGOS,
     Config,
@@ -171,6 +171,7 @@ def validate_eval(cfg: DictConfig) -> EvalConfig:
         obj: EvalConfig = OmegaConf.to_object(cfg)  # type: ignore[assignment]
     except OmegaConfBaseException as e:
         raise ConfigError(f"{getattr(e, 'full_key', '') or 'config'}: {e}") from None
+    check_finite(obj)
     obj.target.validate("target")
     obj.disturbance.validate("disturbance")
     ckpts = obj.checkpoints

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 from importlib import resources
 from pathlib import Path
@@ -12,7 +13,9 @@ import pytest
 import torch
 import yaml
 from hydra.errors import ConfigCompositionException
-from omegaconf import DictConfig, OmegaConf
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 import egac.config as config_mod
 from egac.compose import compose, compose_config
@@ -27,6 +30,7 @@ from egac.config import (
     validate,
 )
 from egac.sim.config import DisturbanceConfig, DynamicsConfig, EnvConfig, TargetConfig
+from egac.sim.targets import path_distance_range
 
 
 def make(*overrides: str, algo: str | None = "ddpg") -> DictConfig:
@@ -269,3 +273,99 @@ def test_schema_classes_pickle_by_reference() -> None:
     again = pickle.loads(pickle.dumps(cfg))
     assert OmegaConf.get_type(again.algo) is OmegaConf.get_type(cfg.algo)
     assert OmegaConf.get_type(cfg.algo).__module__ == config_mod.__name__
+
+
+# ------------------------------------------------- non-finite and impossible values (issue 14)
+def float_leaves(node: Any, prefix: str = "") -> list[tuple[str, int | None]]:
+    """``(dotted key, list index or None)`` of every float value of a composed config: the
+    keys a NaN or an infinity can be put into."""
+    out: list[tuple[str, int | None]] = []
+    for key in node:
+        dotted = f"{prefix}.{key}" if prefix else str(key)
+        if OmegaConf.is_missing(node, key):
+            continue
+        child = node[key]
+        if isinstance(child, DictConfig):
+            out += float_leaves(child, dotted)
+        elif isinstance(child, ListConfig):
+            out += [(dotted, i) for i, v in enumerate(child) if isinstance(v, float)]
+        elif isinstance(child, float):
+            out.append((dotted, None))
+    return out
+
+
+FLOAT_KEYS = {name: float_leaves(make(algo=name)) for name in sorted(ALGOS)}
+
+
+def test_every_config_part_has_float_keys_to_fuzz() -> None:
+    keys = {k for leaves in FLOAT_KEYS.values() for k, _ in leaves}
+    for key in ("train.updates_per_step", "env.dynamics.m2", "env.servo.torque_limit",
+                "target.center", "disturbance.frequency", "algo.gamma",
+                "algo.encourager.theta_e", "algo.ent_coef_init", "algo.target_noise_clip"):
+        assert key in keys
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data(), bad=st.sampled_from([math.nan, math.inf, -math.inf]))
+def test_any_non_finite_float_fails_naming_its_key(data: st.DataObject, bad: float) -> None:
+    name = data.draw(st.sampled_from(sorted(ALGOS)))
+    key, index = data.draw(st.sampled_from(FLOAT_KEYS[name]))
+    cfg = make(algo=name)
+    if index is None:
+        OmegaConf.update(cfg, key, bad)
+    else:
+        OmegaConf.select(cfg, key)[index] = bad
+    with pytest.raises(ConfigError) as e:
+        validate(cfg)
+    assert str(e.value).startswith(f"{key}: must be finite"), str(e.value)
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    (["train.updates_per_step=inf"], r"^train\.updates_per_step: must be finite, got inf$"),
+    (["target.speed=inf"], r"^target\.speed: must be finite, got inf$"),
+    (["target=spiral", "target.center=[nan,0,0]"], r"^target\.center: must be finite"),
+    (["algo.encourager.theta_e=[0.5,inf]"], r"^algo\.encourager\.theta_e: must be finite"),
+    (["algo.encourager.theta_e=[inf,0]"], r"^algo\.encourager\.theta_e: must be finite"),
+])
+def test_the_reported_non_finite_values_fail_naming_the_key(overrides: list[str],
+                                                            message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        validate(make(*overrides, algo="egac"))
+
+
+@pytest.mark.parametrize(("overrides", "key", "extent"), [
+    (["target=spiral", "target.center=[1,0,0]"], "target.center", "0.940-1.062 m"),
+    (["target=spiral", "target.pitch=0.3"], "target.pitch", "0.194-0.520 m"),
+    (["target=planar_arc", "target.path_radius=0.3", "target.arc_angle=300"],
+     "target.path_radius", "0.200-0.390 m"),
+])
+def test_a_target_path_out_of_reach_is_refused_stating_the_reach(
+        overrides: list[str], key: str, extent: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        validate(make(*overrides))
+    msg = str(e.value)
+    assert msg.startswith(f"{key}: the ") and extent in msg, msg
+    assert "the arm reaches only 0.05-0.35 m" in msg
+
+
+@pytest.mark.parametrize("target", ["spiral", "planar_arc"])
+def test_the_experiment_paths_lie_in_the_workspace(target: str) -> None:
+    near, far = path_distance_range(compose_config([f"target={target}", "+algo=ddpg"]).target)
+    assert near > 0.05 and far < 0.35
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    (["target.speed=5"], r"^target\.speed: must be <= env\.action_bound / env\.control_dt"),
+    (["disturbance=base_sway", "disturbance.frequency=[0.7,20]"],
+     r"^disturbance\.frequency: must be below 1 / \(2 env\.control_dt\) = 10 Hz"),
+    (["train.updates_per_step=5000"], r"^train\.updates_per_step: must be <= 1000"),
+    (["algo.lr_actor=3"], r"^algo\.lr_actor: must be <= 1"),
+    (["target.azimuth_range=[-200,0]"], r"^target\.azimuth_range: must lie within"),
+    (["target.arc_angle=400"], r"^target\.arc_angle: must be in \[0, 360\]"),
+    (["target.radius_range=[0.1]"], r"^target\.radius_range: must be \[lo, hi\]"),
+    (["env.dynamics.r2=0.3"], r"^env\.dynamics\.r2: must be <= the link length 0\.2 m"),
+    (["env.success_threshold=1"], r"^env\.success_threshold: must be < 0\.7"),
+])
+def test_impossible_values_fail_naming_the_key(overrides: list[str], message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        validate(make(*overrides))

@@ -37,7 +37,7 @@ from torch.func import functional_call, grad_and_value
 
 from egac.algos.functional import Adam, Step, adam_step, detached, mode
 from egac.buffer import Batch
-from egac.checks import check
+from egac.checks import check, check_finite
 
 M = TypeVar("M", bound=nn.Module)
 
@@ -132,9 +132,12 @@ class OffPolicyConfig:
 
     def validate(self, prefix: str = "algo") -> None:
         """Raise ``ConfigError("<prefix>.<key>: ...")`` for the first bad value."""
+        # Every float of this config and of a subclass's (SAC's, TD3's, the guide's) first.
+        check_finite(self, prefix)
         for key in ("lr_actor", "lr_critic"):
             value = getattr(self, key)
             check(value > 0, f"{prefix}.{key}", f"must be > 0, got {value}")
+            check(value <= 1, f"{prefix}.{key}", f"must be <= 1 (an Adam step size), got {value}")
         check(0 <= self.gamma <= 1, f"{prefix}.gamma", f"must be in [0, 1], got {self.gamma}")
         check(0 < self.tau <= 1, f"{prefix}.tau", f"must be in (0, 1], got {self.tau}")
         check(isinstance(self.batch_size, int) and self.batch_size >= 1,

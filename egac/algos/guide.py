@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from egac.checks import check
+from egac.checks import check, check_finite
 from egac.sim import kinematics as kin
 from egac.sim.dynamics import wrap_angle
 from egac.sim.obs import tracking_error
@@ -27,6 +27,7 @@ class EncouragerConfig:
     """[Kp, Kd] (setting 5); ė(k) = e(k) − e(k−1) per control step, so Kd absorbs the period."""
 
     def validate(self, prefix: str = "algo.encourager") -> None:
+        check_finite(self, prefix)
         check(len(self.theta_e) == 2, f"{prefix}.theta_e",
               f"must be [Kp, Kd], got {list(self.theta_e)}")
         check(all(g >= 0 for g in self.theta_e), f"{prefix}.theta_e",
@@ -48,6 +49,7 @@ class ARCConfig:
     """hard: the paper's switch at cutoff_step; linear: the cap decays linearly to 0 there."""
 
     def validate(self, prefix: str = "algo.arc") -> None:
+        check_finite(self, prefix)
         check(0.0 <= self.eta_cap <= 1.0, f"{prefix}.eta_cap",
               f"must be in [0, 1], got {self.eta_cap}")
         check(self.cutoff_step >= 0, f"{prefix}.cutoff_step",
@@ -73,6 +75,7 @@ class HRLPConfig:
     """potential: Φ(s) = −potential_scale · ‖e(s)‖."""
 
     def validate(self, prefix: str = "algo.hrlp") -> None:
+        check_finite(self, prefix)
         check(self.mode in HRLP_MODES, f"{prefix}.mode",
               f"must be one of {', '.join(HRLP_MODES)}, got {self.mode!r}")
         for k in ("progress_gain", "regress_gain", "potential_scale"):

@@ -54,6 +54,8 @@ class SACConfig(OffPolicyConfig):
         super().validate(prefix)
         check(self.lr_ent_coef > 0, f"{prefix}.lr_ent_coef",
               f"must be > 0, got {self.lr_ent_coef}")
+        check(self.lr_ent_coef <= 1, f"{prefix}.lr_ent_coef",
+              f"must be <= 1 (an Adam step size), got {self.lr_ent_coef}")
         check(self.ent_coef == "auto" or (_is_number(self.ent_coef) and self.ent_coef > 0),
               f"{prefix}.ent_coef", f"must be 'auto' or a number > 0, got {self.ent_coef!r}")
         check(self.ent_coef_init > 0, f"{prefix}.ent_coef_init",

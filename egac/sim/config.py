@@ -8,9 +8,20 @@ built without Hydra too. Every field carries a one-line docstring; ``validate()`
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass, field
 
-from egac.checks import check
+from egac.checks import ConfigError, check, check_finite
+from egac.sim.kinematics import L2, L3, R_MAX, R_MIN
+
+
+def check_pair(pair: list[float], key: str, lo: float, hi: float, unit: str = "") -> None:
+    """``[a, b]`` with ``lo <= a <= b <= hi``: the two-number ranges of the target region."""
+    check(len(pair) == 2, key, f"must be [lo, hi], got {list(pair)}")
+    check(pair[0] <= pair[1], key, "must be [lo, hi] with lo <= hi")
+    check(lo <= pair[0] and pair[1] <= hi, key, f"must lie within [{lo}, {hi}]{unit}, got "
+          f"{list(pair)}")
 
 
 @dataclass
@@ -33,10 +44,15 @@ class DynamicsConfig:
     """Viscous joint friction [N m s/rad] (0: passive arm conserves energy)."""
 
     def validate(self, prefix: str = "env.dynamics") -> None:
+        check_finite(self, prefix)
         for k in ("m2", "m3", "r2", "r3", "i1"):
             check(getattr(self, k) > 0, f"{prefix}.{k}", f"must be > 0, got {getattr(self, k)}")
         check(self.gravity >= 0, f"{prefix}.gravity", f"must be >= 0, got {self.gravity}")
         check(self.damping >= 0, f"{prefix}.damping", f"must be >= 0, got {self.damping}")
+        # A centroid off its own link is not the arm the kinematics describe.
+        for k, length in (("r2", L2), ("r3", L3)):
+            check(getattr(self, k) <= length, f"{prefix}.{k}",
+                  f"must be <= the link length {length} m, got {getattr(self, k)}")
 
 
 @dataclass
@@ -51,6 +67,7 @@ class ServoConfig:
     """Torque limits of joints 1-3 [N m]; joint 2 needs about 1.1 N m to hold the arm out."""
 
     def validate(self, prefix: str = "env.servo") -> None:
+        check_finite(self, prefix)
         check(self.omega > 0, f"{prefix}.omega", f"must be > 0, got {self.omega}")
         check(self.zeta > 0, f"{prefix}.zeta", f"must be > 0, got {self.zeta}")
         check(
@@ -87,18 +104,55 @@ class TargetConfig:
     """planar_arc: swept angle of the arc [deg], travelled back and forth."""
 
     def validate(self, prefix: str = "target") -> None:
+        check_finite(self, prefix)
         kinds = ("drift", "spiral", "planar_arc", "static")
         check(self.kind in kinds, f"{prefix}.kind", f"must be one of {kinds}, got {self.kind!r}")
         check(self.speed >= 0, f"{prefix}.speed", f"must be >= 0, got {self.speed}")
+        check(len(self.radius_range) == 2, f"{prefix}.radius_range",
+              f"must be [lo, hi], got {list(self.radius_range)}")
         lo, hi = self.radius_range
         check(0.05 < lo <= hi < 0.35, f"{prefix}.radius_range",
               f"must satisfy 0.05 < lo <= hi < 0.35 (reachable shell), got {[lo, hi]}")
-        check(self.azimuth_range[0] <= self.azimuth_range[1], f"{prefix}.azimuth_range",
-              "must be [lo, hi] with lo <= hi")
+        check_pair(self.azimuth_range, f"{prefix}.azimuth_range", -180.0, 180.0, " deg")
+        check(len(self.elevation_range) == 2, f"{prefix}.elevation_range",
+              f"must be [lo, hi], got {list(self.elevation_range)}")
         check(-90 <= self.elevation_range[0] <= self.elevation_range[1] <= 90,
               f"{prefix}.elevation_range", "must be [lo, hi] within [-90, 90]")
         check(len(self.center) == 3, f"{prefix}.center", "must have 3 entries")
         check(self.path_radius >= 0, f"{prefix}.path_radius", "must be >= 0")
+        check(0 <= self.arc_angle <= 360, f"{prefix}.arc_angle",
+              f"must be in [0, 360] deg, got {self.arc_angle}")
+        if self.kind in ("spiral", "planar_arc"):
+            self._check_path_reachable(prefix)
+
+    def _check_path_reachable(self, prefix: str) -> None:
+        """The whole spiral or arc must lie in the shell the arm reaches, R_MIN < |p| < R_MAX
+        from the shoulder (drift and static targets are kept there by ``radius_range``)."""
+        # Imported here: egac.sim.targets builds on this module.
+        from egac.sim.targets import path_distance_range
+
+        def inside(extent: tuple[float, float]) -> bool:
+            return R_MIN < extent[0] and extent[1] < R_MAX  # noqa: SIM300 (reads as a range)
+
+        near, far = path_distance_range(self)
+        if inside((near, far)):
+            return
+        # Name the key that moved the path out: the centre itself, else the spiral's rise,
+        # else the radius of the circle or arc.
+        centre = math.sqrt(sum(c * c for c in self.center))
+        if not inside((centre, centre)):
+            key = "center"
+        elif self.kind == "spiral" and inside(
+                path_distance_range(dataclasses.replace(self, pitch=0.0))):
+            key = "pitch"
+        else:
+            key = "path_radius"
+        shape = (f"pitch {self.pitch}" if self.kind == "spiral"
+                 else f"arc_angle {self.arc_angle}")
+        raise ConfigError(
+            f"{prefix}.{key}: the {self.kind} path (center {list(self.center)}, path_radius "
+            f"{self.path_radius}, {shape}) lies {near:.3f}-{far:.3f} m from the shoulder; "
+            f"the arm reaches only {R_MIN:.2f}-{R_MAX:.2f} m")
 
 
 @dataclass
@@ -113,10 +167,13 @@ class DisturbanceConfig:
     """base_sway: the two sway frequencies [Hz]; phases are random per env."""
 
     def validate(self, prefix: str = "disturbance") -> None:
+        check_finite(self, prefix)
         check(self.kind in ("none", "base_sway"), f"{prefix}.kind",
               f"must be 'none' or 'base_sway', got {self.kind!r}")
         check(len(self.amplitude) == 3 and all(a >= 0 for a in self.amplitude),
               f"{prefix}.amplitude", "must be 3 numbers >= 0")
+        check(all(a <= R_MAX for a in self.amplitude), f"{prefix}.amplitude",
+              f"must be <= {R_MAX} m (the arm's reach) each, got {list(self.amplitude)}")
         check(len(self.frequency) >= 1 and all(f > 0 for f in self.frequency),
               f"{prefix}.frequency", "must be one or more numbers > 0")
 
@@ -149,6 +206,7 @@ class EnvConfig:
     servo: ServoConfig = field(default_factory=ServoConfig)
 
     def validate(self, prefix: str = "env") -> None:
+        check_finite(self, prefix)
         check(self.num_envs >= 1, f"{prefix}.num_envs", f"must be >= 1, got {self.num_envs}")
         modes = ("delta_position", "acceleration")
         check(self.action_mode in modes, f"{prefix}.action_mode",
@@ -161,5 +219,8 @@ class EnvConfig:
               f"must be one of {integrators}, got {self.integrator!r}")
         check(self.success_threshold > 0, f"{prefix}.success_threshold", "must be > 0")
         check(self.max_episode_steps >= 1, f"{prefix}.max_episode_steps", "must be >= 1")
+        check(self.success_threshold < 2 * R_MAX, f"{prefix}.success_threshold",
+              f"must be < {2 * R_MAX} m (the workspace's diameter; every step would "
+              f"succeed), got {self.success_threshold}")
         self.dynamics.validate(f"{prefix}.dynamics")
         self.servo.validate(f"{prefix}.servo")

@@ -99,19 +99,46 @@ class Target:
             )
         radius = max(cfg.path_radius, 1e-9)
         if self.kind == "spiral":
-            theta = (cfg.speed / radius) * t
-            height = cfg.pitch * SPIRAL_TURNS
-            dz = -0.5 * height * torch.cos(theta / SPIRAL_TURNS)
-            return c + torch.stack(
-                (radius * torch.cos(theta), radius * torch.sin(theta), dz), -1
-            )
+            return c + spiral_offset(cfg, (cfg.speed / radius) * t)
         # planar_arc: φ(t) = (arc/2) sin(ωt), peak path speed R·(arc/2)·ω = speed.
         half = 0.5 * math.radians(cfg.arc_angle)
         omega = cfg.speed / max(radius * half, 1e-9)
-        phi = half * torch.sin(omega * t)
-        return c + torch.stack(
-            (radius * (torch.cos(phi) - 1.0), radius * torch.sin(phi), torch.zeros_like(phi)), -1
-        )
+        return c + arc_offset(cfg, half * torch.sin(omega * t))
+
+
+def spiral_offset(cfg: TargetConfig, theta: Tensor) -> Tensor:
+    """The spiral about its centre at path angle ``theta`` ``(n,)``, ``(n, 3)``: the circle
+    of radius ``path_radius``, rising and falling by ``pitch`` per turn over three turns."""
+    radius = max(cfg.path_radius, 1e-9)
+    height = cfg.pitch * SPIRAL_TURNS
+    dz = -0.5 * height * torch.cos(theta / SPIRAL_TURNS)
+    return torch.stack((radius * torch.cos(theta), radius * torch.sin(theta), dz), -1)
+
+
+def arc_offset(cfg: TargetConfig, phi: Tensor) -> Tensor:
+    """The planar arc about its centre at arc angle ``phi`` ``(n,)``, ``(n, 3)``."""
+    radius = max(cfg.path_radius, 1e-9)
+    return torch.stack(
+        (radius * (torch.cos(phi) - 1.0), radius * torch.sin(phi), torch.zeros_like(phi)), -1
+    )
+
+
+def path_distance_range(cfg: TargetConfig, samples: int = 8192) -> tuple[float, float]:
+    """Nearest and farthest distance [m] from the shoulder of a ``spiral`` or
+    ``planar_arc`` path, over the whole path whatever its speed (the path is periodic).
+
+    Sampled along the path angle: with the default 8192 samples the spiral's points are
+    under 0.2 mm apart, so the extent is exact to that.
+    """
+    c = torch.tensor(cfg.center, dtype=torch.float64)
+    if cfg.kind == "spiral":
+        theta = torch.linspace(0.0, 2 * math.pi * SPIRAL_TURNS, samples, dtype=torch.float64)
+        p = c + spiral_offset(cfg, theta)
+    else:
+        half = 0.5 * math.radians(cfg.arc_angle)
+        p = c + arc_offset(cfg, torch.linspace(-half, half, samples, dtype=torch.float64))
+    d = p.norm(dim=-1)
+    return float(d.min()), float(d.max())
 
 
 class BaseSway:
