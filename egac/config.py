@@ -27,7 +27,9 @@ from typing import Any
 
 import torch
 from hydra.core.config_store import ConfigStore
+from hydra.errors import MissingConfigException, OverrideParseException
 from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
+from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException
 
 from egac.algos.ddpg import DDPG, DDPGConfig
 from egac.algos.egac import EgAC, EgACConfig
@@ -195,6 +197,34 @@ def check_known_keys(node: DictConfig, schema: type) -> None:
     if unknown:
         raise ConfigError(f"{unknown[0]}: unknown key (not in the schema); "
                           "check the spelling or drop the leading '+'")
+
+
+def composition_error(ex: BaseException) -> ConfigError:
+    """Hydra's error about the command line (a wrong type, an unknown key, a missing group
+    option, an unparsable override) as one :class:`ConfigError` line naming the key.
+
+    Hydra prints these over 5-7 lines (its message, OmegaConf's with ``full_key``,
+    ``object_type``, and a hint about ``HYDRA_FULL_ERROR``); the key is in the cause.
+    """
+    cause = ex.__cause__
+    if isinstance(ex, MissingConfigException) and ex.missing_cfg_file:
+        group, _, option = ex.missing_cfg_file.rpartition("/")
+        choices = f", one of: {', '.join(ex.options)}" if ex.options else ""
+        return ConfigError(f"{group or option}: no option {option!r}{choices}")
+    if isinstance(ex, OverrideParseException):
+        key = ex.override.split("=", 1)[0].lstrip("+~")
+        return ConfigError(f"{key}: cannot parse the override {ex.override!r}: "
+                           f"{_first_line(ex.message)}")
+    if isinstance(cause, OmegaConfBaseException) and getattr(cause, "full_key", None):
+        if isinstance(cause, ConfigAttributeError | ConfigKeyError):
+            return ConfigError(f"{cause.full_key}: unknown key (not in the schema); "
+                               "check the spelling")
+        return ConfigError(f"{cause.full_key}: {_first_line(str(cause))}")
+    return ConfigError(f"config: {_first_line(str(ex))}")
+
+
+def _first_line(text: str) -> str:
+    return next((line.strip() for line in text.splitlines() if line.strip()), text)
 
 
 def validate(cfg: DictConfig | Config) -> Config:

@@ -14,18 +14,22 @@ instead, so Hydra marks that job failed and the others go on.
 from __future__ import annotations
 
 import logging
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import hydra
+import hydra._internal.utils as hydra_utils
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import ConfigCompositionException, OverrideParseException
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from egac.checkpoint import CheckpointError
-from egac.config import ConfigError, resolve_threads, validate
+from egac.config import ConfigError, composition_error, resolve_threads, validate
 from egac.trainer import Callback, NonFiniteError, Trainer, TrainResult
 
 log = logging.getLogger("egac.train")
@@ -61,9 +65,42 @@ def main(cfg: DictConfig) -> float | None:
     return result.stats.get("rollout/ep_rew_mean")
 
 
+def cli() -> None:
+    """``python -m egac.train``: :func:`main`, with Hydra's own errors about the command
+    line (a wrong type, an unknown key, a missing ``+algo`` option, a bad override) as one
+    line naming the key on stderr and exit status 2, like egac's own checks, before any run
+    dir exists. ``HYDRA_FULL_ERROR=1`` still gives Hydra's full report.
+
+    Hydra composes the config, and reports what fails, before :func:`main` runs: inside
+    ``run_and_report`` of ``hydra._internal.utils`` (Hydra 1.3), which prints several lines
+    and exits 1. That function is swapped, for this call only, for one that turns the
+    composition errors into the one line and leaves everything else to Hydra's report.
+    """
+    report = hydra_utils.run_and_report
+
+    def one_line_composition_errors(func: Callable[[], Any]) -> Any:
+        def composing() -> Any:
+            try:
+                return func()
+            except (ConfigCompositionException, OverrideParseException) as e:
+                if os.environ.get("HYDRA_FULL_ERROR") == "1":
+                    raise
+                print(composition_error(e), file=sys.stderr)
+                # SystemExit passes through run_and_report, which catches Exception.
+                sys.exit(2)
+
+        return report(composing)
+
+    hydra_utils.run_and_report = one_line_composition_errors
+    try:
+        main()
+    finally:
+        hydra_utils.run_and_report = report
+
+
 if __name__ == "__main__":
     # Call the function through the module `egac.train`, not `__main__`, so that launchers
     # that pickle it (joblib, submitit) refer to it by an importable name.
-    from egac.train import main as _main
+    from egac.train import cli as _cli
 
-    _main()
+    _cli()
