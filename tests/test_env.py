@@ -273,3 +273,47 @@ def test_invalid_config_names_the_key():
         ARAEnv(EnvConfig(action_mode="velocity"))
     with pytest.raises(ValueError, match="target.kind"):
         ARAEnv(target_cfg=TargetConfig(kind="lissajous"))
+
+
+@pytest.mark.parametrize(("target", "disturbance"), [("drift", "none"), ("static", "base_sway")])
+def test_masked_reset_matches_the_indexed_one(target: str, disturbance: str):
+    """The CUDA path (masks over all envs) run on CPU against the CPU path (done envs by
+    index), step by step from the same state: with short episodes and a loose success
+    threshold, envs end at different steps by success and by the time limit.
+
+    The same envs reset, with the same counters and target parameters, and every env
+    that did not reset is identical bit for bit. A reset env's start differs by at most a
+    float32 rounding: the masked path runs the start's IK (atan2) on all envs, the indexed
+    one on the few done ones, and torch's vectorised and scalar atan2 differ in the last
+    bit. So each step starts from the indexed env's state, lest that rounding grow.
+    """
+    def env(reset: str) -> ARAEnv:
+        return ARAEnv(EnvConfig(num_envs=64, max_episode_steps=17, success_threshold=0.08),
+                      TargetConfig(kind=target), DisturbanceConfig(kind=disturbance),
+                      seed=3, reset=reset)
+
+    indexed, masked = env("indexed"), env("masked")
+    assert masked._reset == masked._reset_masked and indexed._reset == indexed._reset_indexed
+    gen = torch.Generator().manual_seed(0)
+    ended = {"terminated": 0, "truncated": 0}
+    for _ in range(300):
+        masked.load_state_dict(indexed.state_dict())
+        action = (torch.rand(64, 3, generator=gen) * 2 - 1) * 0.05
+        a, b = indexed.step(action), masked.step(action.clone())
+        for field in ("terminated", "truncated", "success", "episode_length", "reward",
+                      "final_obs", "episode_return", "error"):
+            assert torch.equal(getattr(a, field), getattr(b, field)), field
+        kept = ~a.done
+        assert torch.equal(a.obs[kept], b.obs[kept])
+        torch.testing.assert_close(b.obs, a.obs, rtol=0, atol=1e-6)
+        for k in ("episode", "steps", "t", "target_params", "sway_params", "qd"):
+            assert torch.equal(getattr(indexed, k), getattr(masked, k)), k
+        torch.testing.assert_close(masked.q, indexed.q, rtol=0, atol=1e-6)
+        ended["terminated"] += int(a.terminated.sum())
+        ended["truncated"] += int(a.truncated.sum())
+    assert ended["terminated"] > 50 and ended["truncated"] > 50, ended
+
+
+def test_an_unknown_reset_mode_is_refused():
+    with pytest.raises(ValueError, match="reset: must be one of auto, indexed, masked"):
+        ARAEnv(EnvConfig(num_envs=2), reset="sometimes")

@@ -30,6 +30,8 @@ from egac.sim.obs import OBS_DIM, observation
 from egac.sim.targets import BaseSway, Target, sample_region
 
 ACT_DIM = 3
+RESET_MODES = ("auto", "indexed", "masked")
+"""The ``reset`` argument of :class:`ARAEnv`: how done envs restart within a step."""
 
 
 def _obs_soa(p_a: Tensor, v_a: Tensor, p_t: Tensor) -> Tensor:
@@ -73,6 +75,12 @@ class ARAEnv:
         env_cfg, target_cfg, disturbance_cfg: the configs (validated here).
         device: where every tensor lives from creation on.
         seed: seeds the env's own generator; same seed, same trajectory, bit for bit on CPU.
+        reset: how done envs are reset within the step: ``auto`` (default) gathers them by
+            index on CPU (:meth:`_reset_indexed`) and masks over all envs elsewhere
+            (:meth:`_reset_masked`, no host sync); ``indexed`` or ``masked`` forces one, so
+            tests can run the CUDA path on CPU. Both reset the same envs to the same
+            episodes; on CPU a reset env's start differs in the last float32 bit (the start's
+            IK runs on all envs or on the done ones, and vectorised atan2 rounds apart).
     """
 
     obs_dim = OBS_DIM
@@ -86,6 +94,7 @@ class ARAEnv:
         device: str | torch.device = "cpu",
         seed: int = 0,
         dtype: torch.dtype = torch.float32,
+        reset: str = "auto",
     ):
         self.cfg = env_cfg = env_cfg or EnvConfig()
         target_cfg = target_cfg or TargetConfig()
@@ -118,13 +127,16 @@ class ARAEnv:
                                        dtype=dtype)
         self._sway_amp = torch.tensor(self.sway.amplitude, device=self.device, dtype=dtype)
         self._pre_fn, self._physics_fn, self._post_fn = self._pre, self._physics, self._post
-        self._reset = self._reset_indexed if self.device.type == "cpu" else self._reset_masked
+        if reset not in RESET_MODES:
+            raise ValueError(f"reset: must be one of {', '.join(RESET_MODES)}, got {reset!r}")
+        masked = reset == "masked" or (reset == "auto" and self.device.type != "cpu")
+        self._reset = self._reset_masked if masked else self._reset_indexed
         if env_cfg.compile:
             self._pre_fn, self._physics_fn, self._post_fn = (
                 torch.compile(f, fullgraph=True, dynamic=False)
                 for f in (self._pre, self._physics, self._post)
             )
-            if self.device.type != "cpu":
+            if masked:
                 self._reset = torch.compile(self._reset_masked, fullgraph=True, dynamic=False)
         self._reset_all()
 
