@@ -1,0 +1,67 @@
+"""The reliability soak modes of benchmarks/soak.py at a tiny size (issue 14)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from conftest import load_benchmark
+
+soak = load_benchmark("soak")
+
+
+def test_env_steps_counts_no_non_finite_value_and_writes_its_subsection(tmp_path: Path
+                                                                       ) -> None:
+    results, js = tmp_path / "RESULTS.md", tmp_path / "env.json"
+    res = soak.main(["--results", str(results), "--json", str(js), "env-steps",
+                     "--steps", "8192", "--num-envs", "256", "--device", "cpu"])
+    assert res["non_finite"] == 0 and res["env_steps"] >= 8192
+    assert {(c["actions"], c["base_sway"]) for c in res["cases"]} == {
+        (a, s) for a in soak.ACTION_KINDS for s in (False, True)}
+    text = results.read_text()
+    assert text.count(soak.SECTION_TITLE) == 1 and "<!-- soak-env-steps:begin -->" in text
+    assert json.loads(js.read_text())["non_finite"] == 0
+    # A rerun replaces its subsection and keeps the title once.
+    soak.main(["--results", str(results), "config-fuzz", "--examples", "5", "--cli-cases", "0"])
+    soak.main(["--results", str(results), "env-steps", "--steps", "512", "--num-envs", "64",
+               "--device", "cpu"])
+    text = results.read_text()
+    assert text.count(soak.SECTION_TITLE) == 1 and text.count("soak-env-steps:begin") == 1
+    assert "soak-config-fuzz:begin" in text
+
+
+def test_constant_and_alternating_actions_are_at_the_bound() -> None:
+    import torch
+
+    gen = torch.Generator().manual_seed(0)
+    for kind in ("bang_bang", "alternating", "constant"):
+        act = soak.make_actions(kind, 8, 0.05, torch.device("cpu"), gen)
+        assert torch.equal(act(0).abs(), torch.full((8, 3), 0.05)), kind
+    alt = soak.make_actions("alternating", 2, 0.05, torch.device("cpu"), gen)
+    assert torch.equal(alt(1), -alt(0))
+
+
+def test_the_fuzzer_knows_the_range_of_every_key() -> None:
+    """A new key must get out-of-range values in OUT_OF_RANGE or be listed as rangeless."""
+    keys = {k for leaves in soak.LEAVES.values() for k in leaves}
+    assert keys <= set(soak.OUT_OF_RANGE) | soak.NO_RANGE, keys - set(soak.OUT_OF_RANGE)
+    assert not soak.NO_RANGE & set(soak.OUT_OF_RANGE)
+
+
+def test_config_fuzz_refuses_every_case_in_one_line_naming_the_key(tmp_path: Path) -> None:
+    res = soak.main(["--no-results", "config-fuzz", "--examples", "120", "--cli-cases", "2"])
+    assert res["failures"] == [] and res["ok"] == res["cases"] == 120
+    assert set(res["by_kind"]) == {"non_finite", "out_of_range", "wrong_type"}
+    assert res["cli_ok"] == 2, res["cli"]
+
+
+@pytest.mark.parametrize(("key", "message", "verdict"), [
+    ("algo.gamma", None, "accepted"),
+    ("algo.gamma", "algo.gamma: bad\nmore", "several lines"),
+    ("env.num_envs", "seed: bad", "names 'seed'"),
+    ("algo.batch_size", "algo.buffer_size: must be >= batch_size", "ok"),
+])
+def test_the_fuzzer_flags_what_is_not_a_proper_refusal(key: str, message: str | None,
+                                                       verdict: str) -> None:
+    assert soak.judge(key, message) == verdict
