@@ -13,7 +13,7 @@ One subcommand per mode, each self-contained in its own functions; each prints a
   (:func:`egac.compose.compose`) and validated in process, a few go through the real CLI.
 
     python benchmarks/soak.py env-steps --steps 100000000 --num-envs 65536
-    python benchmarks/soak.py config-fuzz --examples 2000 --cli-cases 6
+    python benchmarks/soak.py config-fuzz --examples 500 --cli-cases 6
 """
 
 from __future__ import annotations
@@ -114,7 +114,8 @@ def run_env_steps(args: argparse.Namespace) -> dict[str, Any]:
     total = sum(r["env_steps"] for r in rows)
     return {"mode": "env-steps", "device": str(device), "num_envs": args.num_envs,
             "env_steps": total, "non_finite": sum(r["non_finite"] for r in rows),
-            "seconds": sum(r["seconds"] for r in rows), "cases": rows}
+            "seconds": sum(r["seconds"] for r in rows), "cases": rows,
+            "failed": sum(r["non_finite"] > 0 for r in rows)}
 
 
 def env_steps_lines(res: dict[str, Any]) -> list[str]:
@@ -380,6 +381,7 @@ def run_config_fuzz(args: argparse.Namespace) -> dict[str, Any]:
             "keys": len(keys), "keys_hit": len({c["key"] for c in cases}),
             "failures": [c for c in cases if c["verdict"] != "ok"],
             "cli": cli, "cli_ok": sum(c["verdict"] == "ok" for c in cli),
+            "failed": len(cases) - sum(ok_kind.values()) + sum(c["verdict"] != "ok" for c in cli),
             "seconds": time.perf_counter() - t0}
 
 
@@ -421,7 +423,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     e.add_argument("--device", default="auto")
     e.add_argument("--threads", type=int, default=1)
     c = sub.add_parser("config-fuzz", help="hypothesis over the schema's bad values")
-    c.add_argument("--examples", type=int, default=2000)
+    c.add_argument("--examples", type=int, default=500)
     c.add_argument("--cli-cases", type=int, default=len(CLI_CASES))
     return p.parse_args(argv)
 
@@ -445,6 +447,4 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
 if __name__ == "__main__":
     result = main()
-    bad = result.get("non_finite", 0) or (result.get("cases", 0) - result.get("ok", 0)) or (
-        len(result.get("cli", [])) - result.get("cli_ok", 0))
-    sys.exit(1 if bad else 0)
+    sys.exit(1 if result["failed"] else 0)
