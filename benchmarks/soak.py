@@ -165,6 +165,7 @@ OUT_OF_RANGE: dict[str, tuple[st.SearchStrategy[Any], tuple[str, ...]]] = {
     "train.log_interval": (_ints_below(1), ()),
     "train.stats_window": (_ints_below(1), ()),
     "train.checkpoint_interval": (_ints_below(0), ()),
+    "train.final_eval_episodes": (_ints_below(0), ()),
     "env.num_envs": (_ints_below(1), ()),
     "env.action_mode": (_WORD, ()),
     "env.action_bound": (_neg(False), ()),
@@ -231,7 +232,8 @@ OUT_OF_RANGE: dict[str, tuple[st.SearchStrategy[Any], tuple[str, ...]]] = {
 """Out-of-range values of every key that has a range; :data:`NO_RANGE` lists the others."""
 
 NO_RANGE = {"resume", "train.save_buffer", "train.progress_bar", "env.terminate_on_success",
-            "env.compile", "algo.compile", "algo.name", "algo.target_entropy"}
+            "env.compile", "algo.compile", "algo.cuda_graphs", "algo.name",
+            "algo.target_entropy"}
 """Keys with no out-of-range value (flags, paths, any real number); still fuzzed for
 non-finite and wrong-type values."""
 

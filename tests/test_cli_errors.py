@@ -25,8 +25,6 @@ def train_cli(*args: str, cwd: Path, **env: str) -> subprocess.CompletedProcess[
 CASES = [
     (["+algo=ddpg", "algo.lr_actor=abc"], "algo.lr_actor: Value 'abc' of type 'str' could "
      "not be converted to Float"),
-    (["+algo=ddpg", "algo.nonexistent=1"], "algo.nonexistent: unknown key (not in the "
-     "schema); check the spelling"),
     (["+algo=ddpg", "env.num_envs=[1]"], "env.num_envs: Value '[1]' of type 'list' could not "
      "be converted to Integer"),
     (["+algo=ddpg", "algo.lr_actor=[1"], "algo.lr_actor: cannot parse the override"),
@@ -42,6 +40,16 @@ def test_a_hydra_error_is_one_line_naming_the_key_and_starts_no_run(
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.count("\n") == 1 and proc.stderr.startswith(line), proc.stderr
     assert not run_dir.exists()
+
+
+def test_an_unknown_algo_key_is_refused_in_one_line_by_egacs_check(tmp_path: Path) -> None:
+    # The schema's algo node is open, so that a sweep over +algo= takes shared algo.*
+    # overrides (README "Sweeps"): a misspelt algo key passes Hydra and egac refuses it.
+    proc = train_cli("+algo=ddpg", "algo.nonexistent=1", f"hydra.run.dir={tmp_path / 'run'}",
+                     cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count("\n") == 1, proc.stderr
+    assert "algo.nonexistent: unknown key (not in the schema)" in proc.stderr
 
 
 def test_hydra_full_error_still_gives_hydras_report(tmp_path: Path) -> None:
