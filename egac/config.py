@@ -74,8 +74,10 @@ class TrainConfig:
     """``rollout/*`` means run over this many most recent episodes (as in SB3)."""
     checkpoint_interval: int = 5_000
     """Save a checkpoint every this many transitions (0: only at the end)."""
-    save_buffer: bool = False
-    """Put the replay buffer in checkpoints too (needed for an exact resume)."""
+    save_buffer: bool = True
+    """Put the filled part of the replay buffer in checkpoints, so ``resume=`` continues
+    exactly (89 bytes per stored transition). ``false``: smaller checkpoints, but a resumed
+    run refills the buffer to ``algo.learning_starts`` and no longer matches."""
     progress_bar: bool = True
     """Show a tqdm bar with steps/s and the recent mean return."""
 

@@ -33,8 +33,9 @@ callback reads (a tensor's value, say) is its own cost.
 Seeding: ``seed`` seeds python, numpy and torch's global RNG (which dropout draws from),
 the env, the learner's generator and (with a derived seed) the buffer's. All of them go
 into checkpoints, so on CPU a run resumed at step k continues exactly like the run that was
-never stopped (with ``train.save_buffer=true``; without the buffer the resumed run refills
-it first).
+never stopped. That includes the replay buffer: each checkpoint holds its filled rows
+(``train.save_buffer``, on by default; with it off, checkpoints are smaller and a resumed
+run refills the buffer first, so it no longer matches).
 """
 
 from __future__ import annotations
@@ -283,9 +284,10 @@ class Trainer:
         if state.get("buffer") is not None:
             parts.append(("buffer", self.buffer))
         else:
-            log.warning("checkpoint %s holds no replay buffer (train.save_buffer=false): the "
-                        "buffer refills to algo.learning_starts before updates resume, so the "
-                        "run will not match an uninterrupted one", path)
+            log.warning("checkpoint %s holds no replay buffer (it was written with "
+                        "train.save_buffer=false): the buffer refills to "
+                        "algo.learning_starts before updates resume, so the run will not "
+                        "match an uninterrupted one", path)
         for name, part in parts:
             try:
                 part.load_state_dict(state[name])

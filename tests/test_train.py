@@ -46,8 +46,8 @@ TINY = [
 ]
 # Two envs, a fractional UTD and dropout: resume must restore the batched env, the update
 # accumulator and the global RNG that dropout draws from.
-RESUME = [*TINY, "env.num_envs=2", "train.updates_per_step=0.75", "train.save_buffer=true",
-          "algo.dropout=0.5"]
+# Saving is left at its defaults: exact resume must not need an opt-in.
+RESUME = [*TINY, "env.num_envs=2", "train.updates_per_step=0.75", "algo.dropout=0.5"]
 SB3_TAGS = {"rollout/ep_rew_mean", "rollout/ep_len_mean", "rollout/success_rate",
             "train/critic_loss", "train/actor_loss", "time/fps"}
 
@@ -230,6 +230,24 @@ def test_resumed_run_matches_the_uninterrupted_one(ddpg_run: Path, tmp_path: Pat
     for k, v in end_a["learner"]["actor"].items():
         assert torch.equal(v, end_b["learner"]["actor"][k]), k
     assert torch.equal(end_a["rng"]["torch"], end_b["rng"]["torch"])
+
+
+def test_checkpoints_hold_the_filled_buffer_rows_by_default(ddpg_run: Path) -> None:
+    buf = load_checkpoint(ddpg_run / "checkpoints" / "step_000000200.pt")["state"]["buffer"]
+    assert buf["size"] == 200 and buf["capacity"] == 1000
+    assert buf["obs"].shape[0] == 200  # the filled rows, not the whole capacity
+
+
+def test_without_the_buffer_a_resume_refills_it_and_warns(tmp_path: Path,
+                                                          caplog: pytest.LogCaptureFixture
+                                                          ) -> None:
+    lean = ["+algo=ddpg", *RESUME, "train.save_buffer=false"]
+    first = Trainer(compose_config([*lean, "train.total_steps=200"]), tmp_path).train()
+    assert load_checkpoint(first.last_checkpoint)["state"]["buffer"] is None
+    with caplog.at_level("WARNING", logger="egac.trainer"):
+        resumed = Trainer(compose_config([*lean, f"resume={first.last_checkpoint}"]),
+                          tmp_path / "b")
+    assert "holds no replay buffer" in caplog.text and resumed.buffer.size == 0
 
 
 def test_resume_into_its_own_run_dir_continues_the_tables(ddpg_run: Path, tmp_path: Path) -> None:
