@@ -23,6 +23,7 @@ and only read back at :meth:`flush`, so logging adds no host sync to the env loo
 from __future__ import annotations
 
 import csv
+import logging
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -33,6 +34,8 @@ import torch
 from torch import Tensor
 from torch.utils.tensorboard import SummaryWriter
 from torch.utils.tensorboard.summary import hparams as hparams_summary
+
+log = logging.getLogger(__name__)
 
 EPISODE_COLUMNS = ("step", "episode", "env", "return", "length", "success", "wall_time")
 HPARAM_METRICS = ("rollout/ep_rew_mean", "rollout/ep_len_mean", "rollout/success_rate",
@@ -125,10 +128,21 @@ class Logger:
             with self.episodes_path.open("x", newline="") as f:
                 csv.writer(f).writerow(EPISODE_COLUMNS)
             return
-        with self.episodes_path.open(newline="") as f:
-            rows = list(csv.reader(f))
+        with self.episodes_path.open(newline="") as f:  # the bytes' own line ends
+            text = f.read()
+        torn = bool(text) and not text.endswith("\n")
+        if torn:
+            # A kill mid-write leaves a partial last row; appending to it would glue the
+            # resumed run's first row onto it. Its episode ended after the checkpoint (rows
+            # up to a checkpoint are flushed before it is written), so it is written again.
+            log.warning("%s: dropping a partial last row (%r), left by a run stopped "
+                        "mid-write", self.episodes_path, text[text.rfind("\n") + 1:])
+            text = text[:text.rfind("\n") + 1]
+        rows = list(csv.reader(text.splitlines()))
+        if not rows:  # killed before the header reached the disk
+            rows = [list(EPISODE_COLUMNS)]
         kept = [rows[0], *(r for r in rows[1:] if r and int(r[0]) <= step)]
-        if len(kept) == len(rows):
+        if len(kept) == len(rows) and not torn:
             return
         tmp = self.episodes_path.with_name(f".{self.episodes_path.name}.tmp")
         with tmp.open("w", newline="") as f:

@@ -267,6 +267,29 @@ def test_resume_into_its_own_run_dir_continues_the_tables(ddpg_run: Path, tmp_pa
         assert continued[tag] == full[tag], tag
 
 
+@pytest.mark.parametrize("cut", [1, 12])
+def test_a_torn_last_row_is_dropped_on_resume(ddpg_run: Path, tmp_path: Path, cut: int) -> None:
+    """A kill mid-write leaves a partial row: a cut 1 byte into a row leaves its step's
+    first digit, which reads as a step before the checkpoint (the bug: the resumed run's
+    first row was glued onto it); 12 cuts inside the return."""
+    import shutil
+
+    run = tmp_path / "copy"
+    shutil.copytree(ddpg_run, run)
+    table = run / "episodes.csv"
+    text = table.read_bytes()
+    lines = text.splitlines(keepends=True)
+    first_after = next(i for i, row in enumerate(lines[1:], 1) if int(row.split(b",")[0]) > 200)
+    torn = b"".join(lines[:first_after + 1])[:-len(lines[first_after]) + cut]
+    table.write_bytes(torn)
+    cfg = compose_config([
+        "+algo=ddpg", *RESUME, f"resume={run / 'checkpoints' / 'step_000000200.pt'}"])
+    Trainer(cfg, run).train()
+    a = pd.read_csv(ddpg_run / "episodes.csv").drop(columns="wall_time")
+    b = pd.read_csv(table).drop(columns="wall_time")
+    pd.testing.assert_frame_equal(a, b)
+
+
 class StopAt(Callback):
     """Stops the run at ``step``; records what the other hooks saw."""
 
