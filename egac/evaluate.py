@@ -24,7 +24,10 @@ Outputs in ``out_dir`` (default: Hydra's run directory, ``outputs/eval/<date>/<t
   columns are :data:`TRAJECTORY_COLUMNS`;
 - ``<label>/events.out.tfevents.*``: ``eval/error``, ``eval/ee_speed``, ``eval/act_time_us``
   per step and the summary as ``eval/<name>`` (``tensorboard --logdir <out_dir>``);
-- ``summary.csv``: one row per checkpoint, the columns :data:`SUMMARY_COLUMNS`.
+- ``summary.csv``: one row per checkpoint, the columns :data:`SUMMARY_COLUMNS`;
+- ``failed.csv``: where some checkpoints could not be loaded (a damaged run of a sweep),
+  each one with the reason (:data:`FAILED_COLUMNS`); the others are evaluated all the same,
+  and the command exits with status 1.
 
 Error statistics are taken over the states after the first action (t = dt..T): mean,
 max and final error; ``steady_state_*`` over the last ``steady_state_fraction`` of the
@@ -100,6 +103,25 @@ SUMMARY_COLUMNS = (
     "act_time_p95_us", "env_step_time_mean_us", "device",
 )
 """``summary.csv``: one row per evaluated checkpoint (errors in metres, times in µs)."""
+
+
+FAILED_COLUMNS = ("checkpoint", "reason")
+"""``failed.csv``, written only when some checkpoints could not be evaluated."""
+
+
+class PartialEvaluationError(CheckpointError):
+    """Some checkpoints could not be loaded; the others were evaluated and written.
+
+    ``summary`` is the table of the evaluated ones (also in ``summary.csv``), ``failures``
+    the ``(checkpoint, reason)`` of each one left out (also in ``failed.csv``).
+    """
+
+    def __init__(self, summary: pd.DataFrame, failures: list[tuple[Path, str]]) -> None:
+        self.summary, self.failures = summary, failures
+        super().__init__(f"{len(failures)} of {len(failures) + len(summary)} checkpoints "
+                         f"could not be evaluated (the other {len(summary)} are in "
+                         "summary.csv, these in failed.csv): "
+                         + "; ".join(reason for _, reason in failures))
 
 
 # ------------------------------------------------------------------------------ config
@@ -459,13 +481,26 @@ def evaluate(cfg: EvalConfig, out_dir: str | Path) -> pd.DataFrame:
     out = Path(out_dir)
     device = resolve_device(cfg.device)
     paths = expand_checkpoints(list(cfg.checkpoints))
-    policies = [load_policy(p, device) for p in paths]
-    if cfg.labels is not None:
-        if len(cfg.labels) != len(policies):
-            raise ConfigError(f"labels: {len(cfg.labels)} given for {len(policies)} "
-                              f"checkpoints ({', '.join(str(p) for p in paths)})")
-        labels = list(cfg.labels)
-    else:
+    if cfg.labels is not None and len(cfg.labels) != len(paths):
+        raise ConfigError(f"labels: {len(cfg.labels)} given for {len(paths)} "
+                          f"checkpoints ({', '.join(str(p) for p in paths)})")
+    # One damaged run of a sweep must not cost the others their evaluation: each checkpoint
+    # that cannot be loaded is set aside with its reason and reported at the end.
+    policies, labels, failures = [], [], []
+    for i, path in enumerate(paths):
+        try:
+            policies.append(load_policy(path, device))
+        except CheckpointError as e:
+            failures.append((path, str(e)))
+            continue
+        if cfg.labels is not None:
+            labels.append(cfg.labels[i])
+    if not policies:
+        if len(failures) == 1:
+            raise CheckpointError(failures[0][1])
+        raise CheckpointError(f"none of the {len(failures)} checkpoints could be evaluated: "
+                              + "; ".join(reason for _, reason in failures))
+    if cfg.labels is None:
         labels = make_labels(policies)
     envs = {repr(dataclasses.replace(p.config.env, num_envs=1, compile=False,
                                      max_episode_steps=1, terminate_on_success=False))
@@ -504,6 +539,10 @@ def evaluate(cfg: EvalConfig, out_dir: str | Path) -> pd.DataFrame:
                  policy.train_step)
     summary = pd.DataFrame(rows, columns=list(SUMMARY_COLUMNS))
     summary.to_csv(out / "summary.csv", index=False)
+    if failures:
+        pd.DataFrame([(str(p), reason) for p, reason in failures],
+                     columns=list(FAILED_COLUMNS)).to_csv(out / "failed.csv", index=False)
+        raise PartialEvaluationError(summary, failures)
     return summary
 
 
@@ -521,7 +560,14 @@ def main(cfg: DictConfig) -> float | None:
     except (ConfigError, CheckpointError) as e:
         if hc.mode == RunMode.MULTIRUN:
             raise
-        log.error("%s", e)
+        if isinstance(e, PartialEvaluationError):
+            for _, reason in e.failures:  # one line per bad run, naming its file
+                log.error("not evaluated: %s", reason)
+            log.error("%d of %d checkpoints evaluated, into %s; %d failed (%s)",
+                      len(e.summary), len(e.summary) + len(e.failures), out / "summary.csv",
+                      len(e.failures), out / "failed.csv")
+        else:
+            log.error("%s", e)
         sys.exit(2 if isinstance(e, ConfigError) else 1)
     log.info("wrote %s", out / "summary.csv")
     return float(summary["steady_state_error"].mean())

@@ -149,6 +149,28 @@ def test_the_cli_stops_with_a_one_line_message(cli_errors, case: str, rc: int,
     assert "Traceback" not in proc.stderr
 
 
+def test_a_corrupt_run_of_a_sweep_is_reported_and_the_others_evaluated(sweep: Path,
+                                                                      tmp_path: Path) -> None:
+    import shutil
+
+    copy = tmp_path / "sweep"
+    shutil.copytree(sweep, copy)
+    bad = latest_checkpoint(_run(copy, "sac", seed=1))
+    bad.write_bytes(bad.read_bytes()[:1000])
+    proc = _done(_cli("egac.evaluate", f"checkpoints={copy}", "steps=5",
+                      f"hydra.run.dir={tmp_path / 'out'}", cwd=tmp_path))
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    assert f"not evaluated: checkpoint {bad}: file is truncated" in proc.stderr
+    assert "5 of 6 checkpoints evaluated" in proc.stderr
+    summary = pd.read_csv(tmp_path / "out" / "summary.csv")
+    assert sorted(summary["label"]) == ["ddpg-seed=0", "ddpg-seed=1", "egac-seed=0",
+                                        "egac-seed=1", "sac"]
+    failed = pd.read_csv(tmp_path / "out" / "failed.csv")
+    assert failed["checkpoint"].tolist() == [str(bad)]
+    assert failed["reason"].str.contains("file is truncated").all()
+
+
 def test_help_describes_the_evaluation(cli_errors) -> None:  # type: ignore[no-untyped-def]
     proc = cli_errors["help"]
     assert proc.returncode == 0, proc.stderr
@@ -243,8 +265,8 @@ def test_a_checkpoint_from_another_schema_is_refused_by_name(sweep: Path,
     with pytest.raises(CheckpointError, match=r"step_000000120.pt: its stored config does not "
                                               r"fit this egac's schema.*new_knob"):
         load_policy(path)
-    path = _altered(sweep, tmp_path, lambda c: c["config"]["algo"].update(name="td3"))
-    with pytest.raises(CheckpointError, match="its config names algo 'td3'"):
+    path = _altered(sweep, tmp_path, lambda c: c["config"]["algo"].update(name="ppo"))
+    with pytest.raises(CheckpointError, match="its config names algo 'ppo'"):
         load_policy(path)
 
 
