@@ -21,6 +21,14 @@ defaults:
   - _self_
 
 hydra:
+  # egac writes .hydra/ itself once a run is accepted (egac/train.py `write_record`):
+  # Hydra's own writing comes before any check, so a refused resume overwrote the record
+  # of the run it was refused for.
+  output_subdir: null
+  callbacks:
+    # An unwritable hydra.run.dir: one line before Hydra's log file fails with a traceback.
+    run_dir_check:
+      _target_: egac.train.RunDirCheck
   job_logging:
     handlers:
       console:

@@ -6,9 +6,11 @@ run writes into Hydra's run directory: TensorBoard events, ``episodes.csv`` and
 ``checkpoints/`` (see :mod:`egac.logger`, :mod:`egac.checkpoint`). Sweeps use Hydra's
 multirun (``-m``), with one sub-directory per run named from its overrides.
 
-A run that cannot start (no ``+algo=``, a bad value, an unusable checkpoint) or that
-diverges stops with a one-line message naming the cause; inside a sweep the error is raised
-instead, so Hydra marks that job failed and the others go on.
+A run that cannot start (no ``+algo=``, a bad value, an unusable checkpoint, a run
+directory it cannot write) or that diverges stops with a one-line message naming the cause;
+inside a sweep the error is raised instead, so Hydra marks that job failed and the others go
+on. A run that cannot start leaves an existing run directory as it was: its ``.hydra/``
+record is written only once the run is accepted (:func:`write_record`).
 """
 
 from __future__ import annotations
@@ -17,29 +19,49 @@ import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.experimental.callback import Callback as HydraCallback
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from hydra.utils import to_absolute_path
+from omegaconf import DictConfig, OmegaConf
 
 from egac.checkpoint import CheckpointError
 from egac.config import ConfigError, resolve_threads, validate
-from egac.trainer import Callback, NonFiniteError, Trainer, TrainResult
+from egac.trainer import (
+    Callback,
+    NonFiniteError,
+    RunDirError,
+    Trainer,
+    TrainResult,
+    check_writable,
+)
 
 log = logging.getLogger("egac.train")
 
 
-def run(cfg: DictConfig, run_dir: str | Path, callbacks: Sequence[Callback] = ()
-        ) -> TrainResult:
-    """Validate ``cfg``, set torch's thread count, train into ``run_dir`` (``callbacks``:
-    see :class:`egac.trainer.Callback`)."""
+RECORD_DIR = ".hydra"
+"""Where a run's composed config, Hydra config and overrides are recorded."""
+_REFUSALS = (ConfigError, CheckpointError, FileExistsError, RunDirError)
+
+
+def start(cfg: DictConfig, run_dir: str | Path, callbacks: Sequence[Callback] = ()
+          ) -> Trainer:
+    """Validate ``cfg``, set torch's thread count and build the :class:`Trainer` for
+    ``run_dir``: every check that can refuse a run runs here, before any training."""
     typed = validate(cfg)
     torch.set_num_threads(resolve_threads(typed.threads))
     trainer = Trainer(typed, run_dir, callbacks)
     log.info("run dir %s | algo=%s device=%s threads=%d num_envs=%d", run_dir,
              typed.algo.name, trainer.device, torch.get_num_threads(), typed.env.num_envs)
+    return trainer
+
+
+def finish(trainer: Trainer) -> TrainResult:
+    """Train to the end and log what the run left."""
     result = trainer.train()
     log.info("%s: %d steps, %d episodes, %d updates; checkpoint %s",
              "stopped by a callback" if result.stopped_early else "done", result.global_step,
@@ -47,17 +69,70 @@ def run(cfg: DictConfig, run_dir: str | Path, callbacks: Sequence[Callback] = ()
     return result
 
 
+def run(cfg: DictConfig, run_dir: str | Path, callbacks: Sequence[Callback] = ()
+        ) -> TrainResult:
+    """Validate ``cfg``, set torch's thread count, train into ``run_dir`` (``callbacks``:
+    see :class:`egac.trainer.Callback`)."""
+    return finish(start(cfg, run_dir, callbacks))
+
+
+def write_record(run_dir: str | Path, cfg: DictConfig) -> None:
+    """``.hydra/{config,hydra,overrides}.yaml``, the files Hydra itself would write.
+
+    conf/config.yaml turns Hydra's own writing off (``hydra.output_subdir: null``): Hydra
+    writes them before the task starts, so a refused run (a resume with a changed
+    ``env.num_envs``, say) would overwrite the record of the run already in ``run_dir``.
+    Written here once :func:`start` has accepted the run, they always describe the run
+    whose results lie beside them.
+    """
+    out = Path(run_dir) / RECORD_DIR
+    out.mkdir(parents=True, exist_ok=True)
+    hydra_cfg = HydraConfig.instance().cfg
+    for name, node in (("config.yaml", cfg), ("hydra.yaml", hydra_cfg),
+                       ("overrides.yaml", hydra_cfg.hydra.overrides.task)):
+        (out / name).write_text(OmegaConf.to_yaml(node), encoding="utf-8")
+
+
+class RunDirCheck(HydraCallback):
+    """Hydra callback (conf/config.yaml): refuses an unwritable ``hydra.run.dir`` in one
+    line before Hydra itself writes there (its log file), which would fail with a traceback.
+    """
+
+    def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
+        run_dir = Path(to_absolute_path(str(config.hydra.run.dir)))
+        try:
+            check_writable(run_dir, files=("episodes.csv", f"{config.hydra.job.name}.log"))
+        except RunDirError as e:
+            # Hydra has not set up logging yet: the message goes to stderr as it is.
+            print(f"[egac.train][ERROR] - {e}", file=sys.stderr)
+            sys.exit(1)
+
+
 @hydra.main(config_path="pkg://egac.conf", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> float | None:
     """Returns the final ``rollout/ep_rew_mean``, for optimising sweepers."""
     hc = HydraConfig.get()
+    run_dir = hc.runtime.output_dir
     try:
-        result = run(cfg, hc.runtime.output_dir)
-    except (ConfigError, CheckpointError, NonFiniteError, FileExistsError) as e:
+        trainer = start(cfg, run_dir)
+    except _REFUSALS as e:
+        if hc.mode == RunMode.MULTIRUN:
+            raise
+        # A refused run leaves the directory as it found it: its log file too.
+        for handler in logging.getLogger().handlers:
+            if isinstance(handler, logging.FileHandler):
+                logging.getLogger().removeHandler(handler)
+                handler.close()
+        log.error("%s", e)
+        sys.exit(2 if isinstance(e, ConfigError) else 1)
+    write_record(run_dir, cfg)
+    try:
+        result = finish(trainer)
+    except NonFiniteError as e:
         if hc.mode == RunMode.MULTIRUN:
             raise
         log.error("%s", e)
-        sys.exit(2 if isinstance(e, ConfigError) else 1)
+        sys.exit(1)
     return result.stats.get("rollout/ep_rew_mean")
 
 

@@ -41,7 +41,9 @@ run refills the buffer first, so it no longer matches).
 from __future__ import annotations
 
 import logging
+import os
 import random
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -79,6 +81,41 @@ _HPARAM_SKIP = ("resume", "threads", "train.progress_bar")
 
 class NonFiniteError(RuntimeError):
     """A loss or parameter became NaN/inf; the run stops before writing a checkpoint."""
+
+
+class RunDirError(RuntimeError):
+    """A place the run must write to is not writable; the message names the path."""
+
+
+def check_writable(run_dir: str | Path, files: Sequence[str] = ("episodes.csv",)) -> None:
+    """Raise :class:`RunDirError` unless the run can write all it will write: files in
+    ``run_dir`` (events, the episode table's rewrite) and in its ``checkpoints/``, and the
+    existing ``files`` it appends to.
+
+    Each directory is made if missing and a probe file is created in it and removed, so the
+    check is what the kernel allows — root ignores permission bits, not an immutable
+    directory (``chattr +i``), a read-only mount or a file where a directory must be — and
+    leaves no file behind.
+    """
+    run_dir = Path(run_dir)
+    where = run_dir
+    try:
+        for where in (run_dir, run_dir / CHECKPOINT_DIR):
+            where.mkdir(parents=True, exist_ok=True)
+            fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=where)
+            os.close(fd)
+            os.unlink(probe)
+        for name in files:
+            where = run_dir / name
+            if where.exists():
+                where.open("a").close()  # appending without writing changes nothing
+    except OSError as e:
+        why = ("a file is where this directory must be"
+               if where.exists() and not where.is_dir() and where.suffix == ""
+               else e.strerror or type(e).__name__)
+        raise RunDirError(f"{where}: not writable ({why}); the run "
+                          f"writes its events, episodes.csv and {CHECKPOINT_DIR}/ under "
+                          f"{run_dir}: choose a writable hydra.run.dir") from None
 
 
 @dataclass
@@ -208,6 +245,9 @@ class Trainer:
         if not in_place:
             self._refuse_used_run_dir()
         self.device = resolve_device(cfg.device)
+        # Before any work: a run that cannot save must not train first and fail at step one
+        # checkpoint_interval with an episodes.csv already written.
+        check_writable(self.run_dir)
         self.config_tree = to_primitive(cfg)
         seed_everything(cfg.seed)
         self.env = make_env(cfg, self.device)

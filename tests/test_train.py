@@ -23,7 +23,7 @@ from egac.checkpoint import (
 from egac.compose import compose_config
 from egac.config import ConfigError
 from egac.logger import EPISODE_COLUMNS
-from egac.trainer import Callback, NonFiniteError, Trainer
+from egac.trainer import Callback, NonFiniteError, RunDirError, Trainer
 
 # Small networks and short episodes: a run of a few hundred steps finishes episodes,
 # updates, logs and checkpoints in a few seconds on one core.
@@ -202,6 +202,72 @@ def test_fresh_run_refuses_a_used_run_dir(ddpg_run: Path) -> None:
     with pytest.raises(FileExistsError, match="already holds another run's results"):
         Trainer(cfg, ddpg_run)
     assert {p: p.stat().st_mtime_ns for p in ddpg_run.rglob("*") if p.is_file()} == before
+
+
+def _immutable(path: Path) -> bool:
+    """``chattr +i path``: unwritable even for root (permission bits are not); False where
+    the filesystem or the container does not allow it."""
+    return subprocess.run(["chattr", "+i", str(path)], capture_output=True).returncode == 0
+
+
+def test_unwritable_run_dirs_stop_before_any_work_in_one_line(tmp_path: Path) -> None:
+    (tmp_path / "a_file").write_text("")
+    (tmp_path / "ckpt_is_a_file").mkdir()
+    (tmp_path / "ckpt_is_a_file" / "checkpoints").write_text("")
+    calls = {"under_a_file": tmp_path / "a_file" / "run",
+             "ckpt_is_a_file": tmp_path / "ckpt_is_a_file"}
+    expected = {"under_a_file": f"{tmp_path / 'a_file' / 'run'}: not writable",
+                "ckpt_is_a_file": f"{tmp_path / 'ckpt_is_a_file' / 'checkpoints'}: not "
+                                  "writable (a file is where this directory must be)"}
+    for name in ("read_only", "ckpt_read_only"):
+        (tmp_path / name / "checkpoints").mkdir(parents=True)
+    locked = [p for p in (tmp_path / "read_only", tmp_path / "ckpt_read_only" / "checkpoints")
+              if _immutable(p)]
+    try:
+        for path in locked:
+            name = path.relative_to(tmp_path).parts[0]
+            calls[name] = tmp_path / name
+            expected[name] = f"{path}: not writable (Operation not permitted)"
+        procs = train_cli_parallel({name: ("+algo=ddpg", *TINY, f"hydra.run.dir={d}")
+                                    for name, d in calls.items()}, cwd=tmp_path)
+    finally:
+        for path in locked:
+            subprocess.run(["chattr", "-i", str(path)], check=True)
+    for name, proc in procs.items():
+        assert proc.returncode == 1, (name, proc.stderr[-2000:])
+        assert expected[name] in proc.stderr, name
+        assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+        assert not (calls[name] / "episodes.csv").exists()
+    if len(locked) < 2:
+        pytest.skip("chattr +i is not allowed here: only the file-in-the-way cases ran")
+
+
+def test_the_trainer_checks_its_checkpoint_dir_before_the_first_episode(tmp_path: Path) -> None:
+    """In process (and in sweeps, where Hydra's callback does not run) the trainer itself
+    refuses, instead of failing at the first checkpoint with episodes.csv written."""
+    (tmp_path / "checkpoints").write_text("")
+    with pytest.raises(RunDirError, match=re.escape(f"{tmp_path / 'checkpoints'}: not writable")):
+        Trainer(compose_config(["+algo=ddpg", *TINY]), tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoints"]
+
+
+def test_a_refused_resume_leaves_the_run_dir_as_it_was(ddpg_run: Path, tmp_path: Path) -> None:
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(ddpg_run, run)
+
+    def contents() -> dict[Path, tuple[bytes, int]]:
+        return {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in run.rglob("*")
+                if p.is_file()}
+
+    before = contents()
+    assert run / ".hydra" / "config.yaml" in before
+    proc = train_cli("+algo=ddpg", *RESUME, "env.num_envs=4", "algo.gamma=0.5",
+                     f"resume={run}", f"hydra.run.dir={run}", cwd=tmp_path)
+    assert proc.returncode == 1
+    assert "written for env.num_envs=2, this run is env.num_envs=4" in proc.stderr
+    assert contents() == before
 
 
 # --------------------------------------------------------------------------- resume
