@@ -30,6 +30,7 @@ import csv
 import json
 import os
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -56,6 +57,7 @@ KILL_RESUME_SETTINGS = (
 )
 """Fast and still exercising everything a resume restores: two envs, a buffer that wraps
 (500 rows), updates from step 64, a checkpoint every 100 steps."""
+_STEP_FILE = re.compile(r"step_\d+\.pt")
 STARTED = "| algo="
 """In the "run dir ... | algo=..." log line: the trainer is built, the loop about to run."""
 
@@ -81,9 +83,16 @@ def _spawn(cmd: list[str], log_path: Path) -> subprocess.Popen[bytes]:
         return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log, env=env)
 
 
-def _temp_checkpoints(run_dir: Path, pid: int) -> list[str]:
+def _checkpoint_files(run_dir: Path) -> set[str]:
     d = run_dir / CHECKPOINT_DIR
-    return [e.name for e in os.scandir(d) if e.name.endswith(f".tmp-{pid}")] if d.is_dir() else []
+    return {e.name for e in os.scandir(d)} if d.is_dir() else set()
+
+
+def _temp_checkpoints(run_dir: Path, before: set[str]) -> list[str]:
+    """Files in ``checkpoints/`` that are not checkpoints and were not there ``before``: a
+    checkpoint being written (whatever the writer names its temporary file)."""
+    return sorted(n for n in _checkpoint_files(run_dir) - before
+                  if not _STEP_FILE.fullmatch(n))
 
 
 def _reference(args: argparse.Namespace, root: Path) -> tuple[Path, float, float]:
@@ -117,6 +126,7 @@ def _kill_once(args: argparse.Namespace, rng: random.Random, run_dir: Path, log_
     window = startup_s + min(0.8 * remaining, 2.5 * train_s / args.kills)
     delay = rng.uniform(0.0, window)
     skip = rng.randint(0, 2)  # checkpoint kind: let this many checkpoints complete first
+    before = _checkpoint_files(run_dir)
     t0 = time.perf_counter()
     proc = _spawn(_train_cmd(args, run_dir, resume=last is not None), log_path)
     if kind == "random":
@@ -125,7 +135,7 @@ def _kill_once(args: argparse.Namespace, rng: random.Random, run_dir: Path, log_
     else:
         seen: set[str] = set()
         while proc.poll() is None and time.perf_counter() - t0 < startup_s + remaining:
-            names = _temp_checkpoints(run_dir, proc.pid)
+            names = _temp_checkpoints(run_dir, before)
             if names and names[0] not in seen:
                 seen.add(names[0])
                 if len(seen) > skip:
@@ -137,7 +147,7 @@ def _kill_once(args: argparse.Namespace, rng: random.Random, run_dir: Path, log_
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     at = time.perf_counter() - t0
-    if _temp_checkpoints(run_dir, proc.pid):
+    if _temp_checkpoints(run_dir, before):
         landed = "checkpoint write"
     elif STARTED not in log_path.read_text(errors="replace"):
         landed = "start-up"
