@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -65,3 +68,33 @@ def test_config_fuzz_refuses_every_case_in_one_line_naming_the_key(tmp_path: Pat
 def test_the_fuzzer_flags_what_is_not_a_proper_refusal(key: str, message: str | None,
                                                        verdict: str) -> None:
     assert soak.judge(key, message) == verdict
+
+
+def test_kill_resume_soak_ends_bit_identical(tmp_path: Path) -> None:
+    record = soak.main(["--no-results", "--seed", "1", "--json", str(tmp_path / "soak.json"),
+                        "kill-resume", "--kills", "2", "--steps", "400"])
+    assert record["kills"] == 2 and len(record["kill_log"]) == 2
+    assert record["identical"], record["differences"]
+    assert (tmp_path / "soak.json").exists()
+
+
+def test_the_soak_comparison_sees_a_changed_run(tmp_path: Path) -> None:
+    """The identity check is not vacuous: one flipped episode row or weight is found."""
+    settings = [*soak.KILL_RESUME_SETTINGS, "train.total_steps=200", "+algo=ddpg"]
+    runs = {}
+    for seed in (0, 1):
+        runs[seed] = tmp_path / f"s{seed}"
+        subprocess.run([sys.executable, "-m", "egac.train", *settings, f"seed={seed}",
+                        f"hydra.run.dir={runs[seed]}"], check=True, capture_output=True)
+    same = tmp_path / "same"
+    shutil.copytree(runs[0], same)
+    assert soak.compare_runs(runs[0], same) == []
+    diffs = soak.compare_runs(runs[0], runs[1])
+    assert "episodes.csv" in diffs and any("learner.actor" in d for d in diffs)
+
+
+def test_checkpoint_damage_refuses_every_damaged_copy() -> None:
+    res = soak.main(["--no-results", "--seed", "2", "checkpoint-damage", "--flips", "60",
+                     "--cuts", "20"])
+    assert res["detected"] == 80 and res["missed"] == [] and res["named"] == 80
+    assert res["intact_loads"] and not res["failed"]

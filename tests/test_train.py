@@ -24,7 +24,7 @@ from egac.checkpoint import (
 from egac.compose import compose_config
 from egac.config import ConfigError
 from egac.logger import EPISODE_COLUMNS
-from egac.trainer import Callback, NonFiniteError, Trainer
+from egac.trainer import Callback, NonFiniteError, RunDirError, Trainer
 
 # Small networks and short episodes: a run of a few hundred steps finishes episodes,
 # updates, logs and checkpoints in a few seconds on one core.
@@ -47,8 +47,8 @@ TINY = [
 ]
 # Two envs, a fractional UTD and dropout: resume must restore the batched env, the update
 # accumulator and the global RNG that dropout draws from.
-RESUME = [*TINY, "env.num_envs=2", "train.updates_per_step=0.75", "train.save_buffer=true",
-          "algo.dropout=0.5"]
+# Saving is left at its defaults: exact resume must not need an opt-in.
+RESUME = [*TINY, "env.num_envs=2", "train.updates_per_step=0.75", "algo.dropout=0.5"]
 SB3_TAGS = {"rollout/ep_rew_mean", "rollout/ep_len_mean", "rollout/success_rate",
             "train/critic_loss", "train/actor_loss", "time/fps"}
 
@@ -228,6 +228,72 @@ def test_fresh_run_refuses_a_used_run_dir(ddpg_run: Path) -> None:
     assert {p: p.stat().st_mtime_ns for p in ddpg_run.rglob("*") if p.is_file()} == before
 
 
+def _immutable(path: Path) -> bool:
+    """``chattr +i path``: unwritable even for root (permission bits are not); False where
+    the filesystem or the container does not allow it."""
+    return subprocess.run(["chattr", "+i", str(path)], capture_output=True).returncode == 0
+
+
+def test_unwritable_run_dirs_stop_before_any_work_in_one_line(tmp_path: Path) -> None:
+    (tmp_path / "a_file").write_text("")
+    (tmp_path / "ckpt_is_a_file").mkdir()
+    (tmp_path / "ckpt_is_a_file" / "checkpoints").write_text("")
+    calls = {"under_a_file": tmp_path / "a_file" / "run",
+             "ckpt_is_a_file": tmp_path / "ckpt_is_a_file"}
+    expected = {"under_a_file": f"{tmp_path / 'a_file' / 'run'}: not writable",
+                "ckpt_is_a_file": f"{tmp_path / 'ckpt_is_a_file' / 'checkpoints'}: not "
+                                  "writable (a file is where this directory must be)"}
+    for name in ("read_only", "ckpt_read_only"):
+        (tmp_path / name / "checkpoints").mkdir(parents=True)
+    locked = [p for p in (tmp_path / "read_only", tmp_path / "ckpt_read_only" / "checkpoints")
+              if _immutable(p)]
+    try:
+        for path in locked:
+            name = path.relative_to(tmp_path).parts[0]
+            calls[name] = tmp_path / name
+            expected[name] = f"{path}: not writable (Operation not permitted)"
+        procs = train_cli_parallel({name: ("+algo=ddpg", *TINY, f"hydra.run.dir={d}")
+                                    for name, d in calls.items()}, cwd=tmp_path)
+    finally:
+        for path in locked:
+            subprocess.run(["chattr", "-i", str(path)], check=True)
+    for name, proc in procs.items():
+        assert proc.returncode == 1, (name, proc.stderr[-2000:])
+        assert expected[name] in proc.stderr, name
+        assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+        assert not (calls[name] / "episodes.csv").exists()
+    if len(locked) < 2:
+        pytest.skip("chattr +i is not allowed here: only the file-in-the-way cases ran")
+
+
+def test_the_trainer_checks_its_checkpoint_dir_before_the_first_episode(tmp_path: Path) -> None:
+    """In process (and in sweeps, where Hydra's callback does not run) the trainer itself
+    refuses, instead of failing at the first checkpoint with episodes.csv written."""
+    (tmp_path / "checkpoints").write_text("")
+    with pytest.raises(RunDirError, match=re.escape(f"{tmp_path / 'checkpoints'}: not writable")):
+        Trainer(compose_config(["+algo=ddpg", *TINY]), tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoints"]
+
+
+def test_a_refused_resume_leaves_the_run_dir_as_it_was(ddpg_run: Path, tmp_path: Path) -> None:
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(ddpg_run, run)
+
+    def contents() -> dict[Path, tuple[bytes, int]]:
+        return {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in run.rglob("*")
+                if p.is_file()}
+
+    before = contents()
+    assert run / ".hydra" / "config.yaml" in before
+    proc = train_cli("+algo=ddpg", *RESUME, "env.num_envs=4", "algo.gamma=0.5",
+                     f"resume={run}", f"hydra.run.dir={run}", cwd=tmp_path)
+    assert proc.returncode == 1
+    assert "written for env.num_envs=2, this run is env.num_envs=4" in proc.stderr
+    assert contents() == before
+
+
 # --------------------------------------------------------------------------- resume
 def test_resumed_run_matches_the_uninterrupted_one(ddpg_run: Path, tmp_path: Path) -> None:
     ckpt = ddpg_run / "checkpoints" / "step_000000200.pt"
@@ -256,6 +322,24 @@ def test_resumed_run_matches_the_uninterrupted_one(ddpg_run: Path, tmp_path: Pat
     assert torch.equal(end_a["rng"]["torch"], end_b["rng"]["torch"])
 
 
+def test_checkpoints_hold_the_filled_buffer_rows_by_default(ddpg_run: Path) -> None:
+    buf = load_checkpoint(ddpg_run / "checkpoints" / "step_000000200.pt")["state"]["buffer"]
+    assert buf["size"] == 200 and buf["capacity"] == 1000
+    assert buf["obs"].shape[0] == 200  # the filled rows, not the whole capacity
+
+
+def test_without_the_buffer_a_resume_refills_it_and_warns(tmp_path: Path,
+                                                          caplog: pytest.LogCaptureFixture
+                                                          ) -> None:
+    lean = ["+algo=ddpg", *RESUME, "train.save_buffer=false"]
+    first = Trainer(compose_config([*lean, "train.total_steps=200"]), tmp_path).train()
+    assert load_checkpoint(first.last_checkpoint)["state"]["buffer"] is None
+    with caplog.at_level("WARNING", logger="egac.trainer"):
+        resumed = Trainer(compose_config([*lean, f"resume={first.last_checkpoint}"]),
+                          tmp_path / "b")
+    assert "holds no replay buffer" in caplog.text and resumed.buffer.size == 0
+
+
 def test_resume_into_its_own_run_dir_continues_the_tables(ddpg_run: Path, tmp_path: Path) -> None:
     import shutil
 
@@ -271,6 +355,29 @@ def test_resume_into_its_own_run_dir_continues_the_tables(ddpg_run: Path, tmp_pa
     full, continued = scalars(ddpg_run), scalars(run)
     for tag in SB3_TAGS - {"time/fps"}:
         assert continued[tag] == full[tag], tag
+
+
+@pytest.mark.parametrize("cut", [1, 12])
+def test_a_torn_last_row_is_dropped_on_resume(ddpg_run: Path, tmp_path: Path, cut: int) -> None:
+    """A kill mid-write leaves a partial row: a cut 1 byte into a row leaves its step's
+    first digit, which reads as a step before the checkpoint (the bug: the resumed run's
+    first row was glued onto it); 12 cuts inside the return."""
+    import shutil
+
+    run = tmp_path / "copy"
+    shutil.copytree(ddpg_run, run)
+    table = run / "episodes.csv"
+    text = table.read_bytes()
+    lines = text.splitlines(keepends=True)
+    first_after = next(i for i, row in enumerate(lines[1:], 1) if int(row.split(b",")[0]) > 200)
+    torn = b"".join(lines[:first_after + 1])[:-len(lines[first_after]) + cut]
+    table.write_bytes(torn)
+    cfg = compose_config([
+        "+algo=ddpg", *RESUME, f"resume={run / 'checkpoints' / 'step_000000200.pt'}"])
+    Trainer(cfg, run).train()
+    a = pd.read_csv(ddpg_run / "episodes.csv").drop(columns="wall_time")
+    b = pd.read_csv(table).drop(columns="wall_time")
+    pd.testing.assert_frame_equal(a, b)
 
 
 class StopAt(Callback):
