@@ -17,6 +17,7 @@ truncation.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -73,6 +74,11 @@ class ARAEnv:
         env_cfg, target_cfg, disturbance_cfg: the configs (validated here).
         device: where every tensor lives from creation on.
         seed: seeds the env's own generator; same seed, same trajectory, bit for bit on CPU.
+        seeds, env_ids: optional per-env seeds and counter ids, ``num_envs`` ints each
+            (default: ``seed`` and ``0 .. num_envs-1`` for every env). Env ``i`` draws its
+            resets as a solo env seeded ``seeds[i]`` draws those of its env ``env_ids[i]``
+            (:func:`egac.sim.rng.uniform` is a pure function of both), so one env of
+            K × n envs can hold K independent members (egac/population/env.py).
     """
 
     obs_dim = OBS_DIM
@@ -86,6 +92,8 @@ class ARAEnv:
         device: str | torch.device = "cpu",
         seed: int = 0,
         dtype: torch.dtype = torch.float32,
+        seeds: Sequence[int] | None = None,
+        env_ids: Sequence[int] | None = None,
     ):
         self.cfg = env_cfg = env_cfg or EnvConfig()
         target_cfg = target_cfg or TargetConfig()
@@ -114,6 +122,8 @@ class ARAEnv:
         """Refuse NaN/inf actions (one host sync per step; turn off in benchmarks)."""
         self.seed = int(seed)
         self._env_ids = torch.arange(n, device=self.device, dtype=torch.long)
+        self._counter_ids = self._per_env("env_ids", env_ids, self._env_ids)
+        self._seeds = self._per_env("seeds", seeds, None)
         self._g_nominal = torch.tensor([0.0, 0.0, -self.params.gravity], device=self.device,
                                        dtype=dtype)
         self._sway_amp = torch.tensor(self.sway.amplitude, device=self.device, dtype=dtype)
@@ -134,12 +144,27 @@ class ARAEnv:
     def _state(self) -> tuple[Tensor, ...]:
         return tuple(getattr(self, k) for k in self._STATE)
 
+    def _per_env(self, name: str, values: Sequence[int] | None, default: Tensor | None
+                 ) -> Tensor | None:
+        """``values`` as an int64 ``(num_envs,)`` tensor on the device (``default`` if None)."""
+        if values is None:
+            return default
+        t = torch.as_tensor(values, dtype=torch.long, device=self.device)
+        if t.shape != (self.num_envs,):
+            raise ValueError(f"{name}: expected {self.num_envs} ints (env.num_envs), got "
+                             f"shape {tuple(t.shape)}")
+        return t
+
     def _initial(self, episode: Tensor, env_ids: Tensor | None = None):
         """Fresh arm joints (at rest, reaching a point of the target region), target and
-        sway parameters of episode number ``episode`` ``(k,)`` of envs ``env_ids`` (all)."""
+        sway parameters of episode number ``episode`` ``(k,)`` of envs ``env_ids`` (all): the
+        envs' positions in the batch, mapped to their seeds and counter ids."""
         k_t = self.target.num_uniforms
-        ids = self._env_ids if env_ids is None else env_ids
-        u = rng.uniform(self.seed, ids, episode, 3 + k_t + self.sway.num_params, self.dtype)
+        ids = self._counter_ids if env_ids is None else self._counter_ids[env_ids]
+        seed: int | Tensor = self.seed
+        if self._seeds is not None:
+            seed = self._seeds if env_ids is None else self._seeds[env_ids]
+        u = rng.uniform(seed, ids, episode, 3 + k_t + self.sway.num_params, self.dtype)
         q0 = kin.ik(sample_region(self.target_cfg, u[:, :3]))[0][:, :3]
         tp = self.target.sample(u[:, 3 : 3 + k_t])
         sp = self.sway.sample(u[:, 3 + k_t :])
@@ -158,6 +183,9 @@ class ARAEnv:
     def reset(self, seed: int | None = None) -> Tensor:
         """Reset every env (optionally reseeding); returns the first observation ``(n, 9)``."""
         if seed is not None:
+            if self._seeds is not None:
+                raise ValueError("seed: this env has per-env seeds (seeds=); build a new env "
+                                 "to change them")
             self.seed = int(seed)
         self._reset_all()
         return self.observe()

@@ -26,10 +26,13 @@ def mix32(x: Tensor) -> Tensor:
     return (x >> 16) ^ x
 
 
-def uniform(seed: int, env_ids: Tensor, episode: Tensor, k: int, dtype=torch.float32) -> Tensor:
+def uniform(seed: int | Tensor, env_ids: Tensor, episode: Tensor, k: int,
+            dtype=torch.float32) -> Tensor:
     """``k`` uniforms in [0, 1) per env, ``(n, k)``.
 
-    ``env_ids`` and ``episode`` are int64 ``(n,)``; ``seed`` any Python int.
+    ``env_ids`` and ``episode`` are int64 ``(n,)``; ``seed`` any Python int, or an int64
+    ``(n,)`` tensor of per-env seeds (the hash is elementwise, so env ``i`` then draws what
+    a Python-int ``seed[i]`` would give it).
     """
     draw = torch.arange(k, device=env_ids.device, dtype=torch.int64)
     base = mix32((env_ids * 0x9E3779B1 + (seed & _M32)) & _M32)

@@ -1,0 +1,47 @@
+"""One batched :class:`~egac.sim.env.ARAEnv` for K members of ``num_envs`` envs each.
+
+Member k owns rows ``k·n .. (k+1)·n − 1`` (``n = env.num_envs``). Its envs carry its seed
+and the local ids ``0 .. n−1``, so they draw exactly the resets a solo env seeded with
+the member's seed draws (:func:`egac.sim.rng.uniform` is a pure function of seed, env id
+and episode number): member k's episodes do not depend on K or on its neighbours.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from egac.config import Config
+from egac.sim.env import ARAEnv
+
+
+def make_population_env(cfgs: Sequence[Config], device: torch.device) -> ARAEnv:
+    """The env of K members that share ``env``, ``target`` and ``disturbance`` and differ
+    in ``seed``; the NaN guard is off, as the solo trainer's (:func:`egac.trainer.make_env`)."""
+    cfg, k = cfgs[0], len(cfgs)
+    n = cfg.env.num_envs
+    env_cfg = dataclasses.replace(cfg.env, num_envs=k * n)
+    seeds = [c.seed for c in cfgs for _ in range(n)]
+    env = ARAEnv(env_cfg, cfg.target, cfg.disturbance, device=device, seed=cfg.seed,
+                 seeds=seeds, env_ids=list(range(n)) * k)
+    env.check_finite = False
+    return env
+
+
+def members(x: Tensor, k: int) -> Tensor:
+    """``(K·n, ...) -> (K, n, ...)``: the env batch split by member (a view)."""
+    return x.view(k, x.shape[0] // k, *x.shape[1:])
+
+
+def member_env_state(env: ARAEnv, k: int, member: int, seed: int) -> dict[str, Any]:
+    """Member ``member``'s rows of ``env.state_dict()`` in a solo env's format (``seed``,
+    ``num_envs = n``), so that a solo run resumes from it."""
+    sd = env.state_dict()
+    n = env.num_envs // k
+    out = {key: members(sd[key], k)[member].clone() for key in ARAEnv._STATE}
+    out.update(seed=seed, num_envs=n)
+    return out
