@@ -1,0 +1,311 @@
+"""K DDPG or Eg-ac members whose updates run as one batched computation.
+
+Each member is built exactly as the solo learner builds it (its class from
+:data:`egac.config.ALGOS`, so ``seeded_init(seed)``, its generators, its Eg-ac guide), and
+then its parameters, target copies and Adam moments are *moved into* tensors stacked along
+a leading member axis: the member's own tensors become views of row k. The member objects
+stay whole and current, so
+
+- acting is each member's own ``act`` (its warm-up draws, exploration noise g(t) and, for
+  Eg-ac, the blend of Eq. 4, from its own generators: member k acts as its solo learner);
+- a member's checkpoint state is its own ``state_dict()``
+  (:meth:`PopulationLearner.member_state_dict`), the solo format that ``resume=`` and
+  :func:`egac.evaluate.load_policy` load.
+
+The update of all members (Eq. 6-11, DDPG's, as :class:`egac.algos.td3.TD3` writes it) is
+one computation over the stacked tensors, with the learners' own loss functions
+(:func:`~egac.algos.td3.compute_q_target`, :func:`~egac.algos.td3.compute_loss_q`,
+:func:`~egac.algos.td3.compute_loss_pi`) in one of two ways (``impl``):
+
+- ``"vmap"``: :func:`torch.func.vmap` of the member's gradient step over ``functional_call``
+  of the solo networks: every member computes what its solo learner computes;
+- ``"bmm"``: the networks' own forward with every ``nn.Linear`` replaced by a batched
+  product over stacked weights (:class:`StackedLinear`, ``torch.baddbmm``), the losses
+  summed over members (their gradients are independent).
+
+What stays per member in Python: the draws from member generators (a generator is one
+stream) — batch indices (egac/population/buffer.py), exploration noise and Eg-ac's η and
+encourager inputs for the update. Scalars the batched update uses are ``(K,)`` tensors
+(``lr_actor``, ``lr_critic``, ``gamma``, ``tau``), so members may differ without a
+recompile; the others (``noise_scale``, θᴱ, ``eta_cap``, ``cutoff_step``) live in each
+member's own objects, used by its uncompiled acting and draws.
+
+Dropout is refused: it draws from the global torch RNG, one stream that K members cannot
+split, so a member's dropout masks would depend on K and on its neighbours.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+from torch.func import functional_call, grad_and_value, vmap
+from torch.utils._pytree import tree_map
+
+from egac.algos.ddpg import DDPG
+from egac.algos.egac import EgAC
+from egac.algos.functional import Step
+from egac.algos.td3 import compute_loss_pi, compute_loss_q, compute_q_target
+from egac.buffer import Batch
+from egac.checks import ConfigError
+from egac.config import ALGOS, Config
+
+POPULATION_ALGOS = ("ddpg", "egac")
+"""The learners a population trains (TD3 and SAC not yet)."""
+IMPLS = ("vmap", "bmm")
+
+
+class StackedLinear(nn.Module):
+    """``nn.Linear`` of K members: ``x (K, B, in) -> (K, B, out)`` with weight
+    ``(K, out, in)`` and bias ``(K, out)`` (named as ``nn.Linear``'s, so stacked parameter
+    dicts fit), one ``baddbmm``."""
+
+    def __init__(self, linear: nn.Linear, k: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(linear.weight.detach().expand(k, -1, -1).clone())
+        self.bias = nn.Parameter(linear.bias.detach().expand(k, -1).clone())
+
+    def forward(self, x: Tensor) -> Tensor:
+        return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight.transpose(1, 2))
+
+
+def stacked_module(net: nn.Module, k: int) -> nn.Module:
+    """A copy of ``net`` whose ``nn.Linear`` s are :class:`StackedLinear`: its own forward,
+    on a leading member axis."""
+    out = copy.deepcopy(net)
+    for parent in list(out.modules()):
+        for name, child in list(parent.named_children()):
+            if isinstance(child, nn.Linear):
+                setattr(parent, name, StackedLinear(child, k))
+    return out
+
+
+def _as_function(module: nn.Module, params: dict[str, Tensor]) -> Callable[..., Any]:
+    return lambda *inputs: functional_call(module, params, inputs)
+
+
+class PopulationLearner:
+    """K members of one algorithm (DDPG or Eg-ac), stacked.
+
+    Args:
+        cfgs: the members' validated configs (same ``algo.name`` and network shapes;
+            :func:`egac.population.trainer.check_population` checks the rest).
+        obs_dim, act_dim, action_bound: as the solo learners'.
+        device: where everything lives.
+        impl: ``"vmap"`` or ``"bmm"`` (module doc).
+
+    ``act(obs (K, n, obs_dim), global_step) -> (K, n, act_dim)``;
+    ``update(batch, global_step)`` with a stacked :class:`~egac.buffer.Batch` (``(K, B, ...)``)
+    returns detached ``(K,)`` ``critic_loss`` and ``actor_loss``.
+    """
+
+    def __init__(self, cfgs: Sequence[Config], obs_dim: int, act_dim: int,
+                 action_bound: float, device: torch.device, impl: str = "bmm") -> None:
+        name = cfgs[0].algo.name
+        if name not in POPULATION_ALGOS:
+            raise ConfigError(f"algo.name: populations train {', '.join(POPULATION_ALGOS)}, "
+                              f"got {name!r}")
+        if impl not in IMPLS:
+            raise ValueError(f"impl: must be one of {', '.join(IMPLS)}, got {impl!r}")
+        for c in cfgs:
+            if c.algo.dropout != 0:
+                raise ConfigError(
+                    f"algo.dropout: must be 0 in a population, got {c.algo.dropout} (seed "
+                    f"{c.seed}): dropout draws from the global torch RNG, one stream that the "
+                    "members cannot split, so a member's masks would depend on its neighbours")
+        self.k = k = len(cfgs)
+        self.impl = impl
+        self.device = device
+        self.members = [ALGOS[name].learner(obs_dim, act_dim, action_bound, c.algo, device,
+                                            c.seed) for c in cfgs]
+        self.ddpgs: list[DDPG] = [m.ddpg if isinstance(m, EgAC) else m for m in self.members]
+        first = self.ddpgs[0]
+        self.param_names = first.param_names
+        self.nets = {"actor": first.actor, "critic": first.critic}
+        self.target_nets = {"actor": first.actor_target, "critic": first.critic_target}
+        self.params: dict[str, list[Tensor]] = {}
+        self.targets: dict[str, list[Tensor]] = {}
+        self.exp_avg: dict[str, list[Tensor]] = {}
+        self.exp_avg_sq: dict[str, list[Tensor]] = {}
+        self.steps: dict[str, Tensor] = {}
+        for net in ("actor", "critic"):
+            self.params[net] = self._stack([list(d.networks[net].parameters())
+                                            for d in self.ddpgs])
+            self.targets[net] = self._stack([list(d.targets[net].parameters())
+                                             for d in self.ddpgs])
+            opts = [getattr(d, f"{net}_opt") for d in self.ddpgs]
+            self.exp_avg[net] = self._stack([o.exp_avg for o in opts])
+            self.exp_avg_sq[net] = self._stack([o.exp_avg_sq for o in opts])
+            self.steps[net] = self._stack([[o.step] for o in opts])[0]
+        self.betas = (first.actor_opt.beta1, first.actor_opt.beta2)
+        self.eps = first.actor_opt.eps
+        f64 = dict(dtype=torch.float64, device=device)
+        self.lr = {"actor": torch.tensor([c.algo.lr_actor for c in cfgs], **f64),
+                   "critic": torch.tensor([c.algo.lr_critic for c in cfgs], **f64)}
+        f32 = dict(dtype=torch.float32, device=device)
+        self.gamma = torch.tensor([c.algo.gamma for c in cfgs], **f32)
+        self.tau = torch.tensor([c.algo.tau for c in cfgs], **f32)
+        self.guides = [m.ddpg.action_transform if isinstance(m, EgAC) else None
+                       for m in self.members]
+        self._blend = self.guides[0]
+        if impl == "bmm":
+            self.stacked = {n: stacked_module(m, k) for n, m in self.nets.items()}
+            self.stacked_targets = {n: stacked_module(m, k) for n, m in self.target_nets.items()}
+        compile_ = cfgs[0].algo.compile
+        self._critic_step = Step(self._critic_grads, "population critic update", compile_)
+        self._actor_step = Step(self._actor_grads, "population actor update", compile_)
+        self.n_updates = 0
+
+    def _stack(self, per_member: list[list[Tensor]]) -> list[Tensor]:
+        """Stack member tensors ``i`` into ``(K, ...)`` and make each member's tensor a view
+        of its row, so the member objects see every update in place."""
+        stacked = []
+        for i in range(len(per_member[0])):
+            s = torch.stack([m[i].detach() for m in per_member]).contiguous()
+            for k, m in enumerate(per_member):
+                m[i].data = s[k]
+            stacked.append(s)
+        return stacked
+
+    # ------------------------------------------------------------------------ acting
+    def act(self, obs: Tensor, global_step: int) -> Tensor:
+        """Each member's own action on its envs: ``(K, n, obs_dim) -> (K, n, act_dim)``."""
+        return torch.stack([m.act(obs[k], global_step) for k, m in enumerate(self.members)])
+
+    # ---------------------------------------------------------------------- learning
+    def _fn(self, net: str, params: list[Tensor], target: bool = False) -> Callable[..., Any]:
+        """Network ``net`` of all members as a function of stacked ``params`` (bmm), or of
+        one member's (vmap)."""
+        names = self.param_names[net]
+        if self.impl == "bmm":
+            module = (self.stacked_targets if target else self.stacked)[net]
+        else:
+            module = (self.target_nets if target else self.nets)[net]
+        return _as_function(module, dict(zip(names, params, strict=True)))
+
+    def _critic_grads(self, pc: list[Tensor], pat: list[Tensor], pct: list[Tensor],
+                      batch: Batch) -> tuple[list[Tensor], Tensor]:
+        """∇ of Eq. 7 (TD target Eq. 6) for every member, and its ``(K,)`` values."""
+        def member(pc, pat, pct, obs, action, reward, next_obs, terminated, gamma):
+            b = Batch(obs, action, reward, next_obs, terminated)
+            y = compute_q_target(self._fn("actor", pat, True), self._fn("critic", pct, True),
+                                 b, gamma.unsqueeze(-1) if self.impl == "bmm" else gamma)
+            if self.impl == "vmap":
+                return grad_and_value(lambda p: compute_loss_q(self._fn("critic", p), b, y))(pc)
+
+            def total(p):
+                q = self._fn("critic", p)(b.obs, b.action)
+                # Eq. 7 member by member; the members' sum has each member's gradient.
+                losses = (q - y).pow(2).mean(-1)
+                return losses.sum(), losses.detach()
+            grads, (_, losses) = grad_and_value(total, has_aux=True)(pc)
+            return grads, losses
+
+        args = (pc, pat, pct, *_fields(batch), self.gamma)
+        return vmap(member)(*args) if self.impl == "vmap" else member(*args)
+
+    def _actor_grads(self, pa: list[Tensor], pc: list[Tensor], obs: Tensor,
+                     tin: tuple[Tensor, ...]) -> tuple[list[Tensor], Tensor]:
+        """∇ of Eq. 8-9 for every member (through the guide's blend where it is on)."""
+        transform = self._masked_blend if tin else None
+
+        def member(pa, pc, obs, *tin):
+            critic = self._fn("critic", pc)
+            if self.impl == "vmap":
+                return grad_and_value(lambda p: compute_loss_pi(
+                    self._fn("actor", p), critic, obs, transform, tin or None))(pa)
+
+            def total(p):
+                action = self._fn("actor", p)(obs)
+                if transform is not None:
+                    action = transform(obs, action, *tin)
+                losses = -critic(obs, action).mean(-1)  # Eq. 8-9 member by member
+                return losses.sum(), losses.detach()
+            grads, (_, losses) = grad_and_value(total, has_aux=True)(pa)
+            return grads, losses
+
+        args = (pa, pc, obs, *tin)
+        return vmap(member)(*args) if self.impl == "vmap" else member(*args)
+
+    def _masked_blend(self, obs: Tensor, mu: Tensor, a_e: Tensor, eta: Tensor,
+                      on: Tensor) -> Tensor:
+        """The guide's blend μ(s) ⊕ E(s) for members whose guide is on, μ(s) for the others
+        (a solo Eg-ac past its cutoff takes DDPG's loss)."""
+        if self.impl == "bmm":
+            on = on.view(-1, 1, 1)
+        return torch.where(on, self._blend(obs, mu, a_e, eta), mu)
+
+    def _guide_inputs(self, batch: Batch, global_step: int) -> tuple[Tensor, ...]:
+        """Each Eg-ac member's blend inputs (a^E, η from its own ARC generator), stacked,
+        with the mask of members whose guide is on; ``()`` when none is."""
+        got = [g.inputs(Batch(*(f[k] for f in _fields(batch))), global_step)
+               if g is not None else None for k, g in enumerate(self.guides)]
+        if all(x is None for x in got):
+            return ()
+        b = batch.obs.shape[1]
+        zeros = (batch.obs.new_zeros(b, 3), batch.obs.new_zeros(b, 5))
+        a_e = torch.stack([x[0] if x is not None else zeros[0] for x in got])
+        eta = torch.stack([x[1] if x is not None else zeros[1] for x in got])
+        on = torch.tensor([x is not None for x in got], device=self.device)
+        return a_e, eta, on
+
+    @torch.no_grad()
+    def _adam(self, net: str, grads: list[Tensor]) -> None:
+        """:func:`egac.algos.functional.adam_step` for K members at once, with each member's
+        learning rate (a ``(K,)`` tensor; the bias corrections in float64, as there)."""
+        b1, b2 = self.betas
+        step = self.steps[net]
+        step.add_(1)
+        t64 = step.to(torch.float64)
+        step_size = (self.lr[net] / (1.0 - b1 ** t64)).to(torch.float32)
+        bc2_sqrt = (1.0 - b2 ** t64).sqrt().to(torch.float32)
+        for p, g, m, v in zip(self.params[net], grads, self.exp_avg[net], self.exp_avg_sq[net],
+                              strict=True):
+            shape = (-1,) + (1,) * (p.dim() - 1)
+            m.lerp_(g, 1.0 - b1)
+            v.mul_(b2).addcmul_(g, g, value=1.0 - b2)
+            p.sub_(step_size.view(shape) * (m / (v.sqrt() / bc2_sqrt.view(shape)).add_(self.eps)))
+
+    @torch.no_grad()
+    def _soft_update(self) -> None:
+        """Polyak step θ' ← τθ + (1 − τ)θ' of every target, each member with its τ (Eq. 10-11)."""
+        for net in ("actor", "critic"):
+            for t, p in zip(self.targets[net], self.params[net], strict=True):
+                t.lerp_(p, self.tau.view((-1,) + (1,) * (p.dim() - 1)))
+
+    def update(self, batch: Batch, global_step: int) -> dict[str, Tensor]:
+        """One DDPG update of every member (Eq. 6-11, in :meth:`egac.algos.td3.TD3._update`'s
+        order: critic step, actor step on the stepped critic, Polyak step); ``(K,)`` metrics."""
+        tin = self._guide_inputs(batch, global_step)
+        grads, loss_q = self._critic_step(self.params["critic"], self.targets["actor"],
+                                          self.targets["critic"], batch)
+        self._adam("critic", grads)
+        critic_now = [p.detach() for p in self.params["critic"]]
+        grads, loss_pi = self._actor_step(self.params["actor"], critic_now, batch.obs, tin)
+        self._adam("actor", grads)
+        self._soft_update()
+        self.n_updates += 1
+        self._last_actor_loss = loss_pi.detach()
+        return {"critic_loss": loss_q.detach(), "actor_loss": loss_pi.detach()}
+
+    # ------------------------------------------------------------------- the members
+    def member_state_dict(self, k: int) -> dict[str, Any]:
+        """Member ``k``'s learner state as its solo learner's ``state_dict()`` holds it
+        (tensors copied out of the stacks, so a checkpoint holds only the member's rows)."""
+        d = self.ddpgs[k]
+        d.n_updates = self.n_updates
+        if self.n_updates:
+            d._last_actor_loss = self._last_actor_loss[k].clone()
+        return tree_map(lambda x: x.clone() if isinstance(x, Tensor) else x,
+                        self.members[k].state_dict())
+
+    def act_metrics(self, k: int) -> dict[str, Tensor]:
+        """Member ``k``'s acting metrics since the last call (Eg-ac's ``guide/*``)."""
+        return self.members[k].act_metrics()
+
+
+def _fields(batch: Batch) -> tuple[Tensor, ...]:
+    return batch.obs, batch.action, batch.reward, batch.next_obs, batch.terminated
