@@ -4,16 +4,26 @@ run. Tiny networks, uncompiled updates, short runs."""
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
 import torch
 
-from egac.buffer import ReplayBuffer
+from egac.buffer import Batch, ReplayBuffer
+from egac.checkpoint import load_checkpoint
+from egac.checks import ConfigError
 from egac.compose import compose_config
+from egac.config import ALGOS
+from egac.evaluate import load_policy
 from egac.population.buffer import StackedReplayBuffer
 from egac.population.env import make_population_env, members
+from egac.population.learner import PopulationLearner
+from egac.population.trainer import train_population
 from egac.sim.config import EnvConfig
 from egac.sim.env import ARAEnv
+from egac.trainer import Trainer, _float_tensors, make_learner
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -70,3 +80,126 @@ def test_stacked_buffer_samples_what_each_solo_buffer_samples() -> None:
     fresh = ReplayBuffer(10, 9, 3, "cpu", 0)
     fresh.load_state_dict(sd)
     torch.testing.assert_close(fresh.sample(4).obs, solos[1].sample(4).obs, rtol=0, atol=0)
+
+
+# ---------------------------------------------------------------------------- training
+TINY = ["device=cpu", "train.progress_bar=false", "train.total_steps=300",
+        "train.log_interval=50", "train.checkpoint_interval=0", "env.max_episode_steps=40",
+        "env.num_envs=2", "algo.actor_hidden=[32,32,32]", "algo.critic_state_hidden=[32]",
+        "algo.critic_action_hidden=[32]", "algo.critic_joint_hidden=[32]",
+        "algo.batch_size=32", "algo.learning_starts=64", "algo.buffer_size=1000",
+        "algo.compile=false"]
+
+
+def _episodes(run_dir: Path) -> pd.DataFrame:
+    return pd.read_csv(run_dir / "episodes.csv")
+
+
+def _final_learner(run_dir: Path) -> dict:
+    return load_checkpoint(run_dir)["state"]["learner"]
+
+
+def _assert_same_run(got: Path, want: Path, param_atol: float = 5e-3) -> None:
+    """Episodes (return, length) and final learner state equal to rounding: the parameter
+    tolerance of tests/test_reference.py's training test. Inside K > 1 the products are
+    batched (other blocking, ~1e-8 per update) and a few hundred updates of acting on
+    the result grow that to ~5e-4 of a late return (a population of one is bit-equal);
+    Adam turns rounding on near-zero gradients into whole ±lr steps, so the parameters
+    then drift by some tens of lr (``param_atol``). The update itself is pinned tightly
+    by test_stacked_update_is_each_members_solo_update."""
+    a, b = _episodes(got), _episodes(want)
+    assert len(a) == len(b) > 0
+    assert (a["length"].to_numpy() == b["length"].to_numpy()).all()
+    np.testing.assert_allclose(a["return"], b["return"], rtol=2e-3, atol=1e-4)
+    flat_a = dict(_float_tensors(_final_learner(got)))
+    flat_b = dict(_float_tensors(_final_learner(want)))
+    assert flat_a.keys() == flat_b.keys()
+    worst = max(((flat_a[n] - t).abs().max().item(), n) for n, t in flat_b.items())
+    assert worst[0] <= param_atol, f"{worst[1]} differs by {worst[0]:.2e}"
+
+
+def _solo(cfg, run_dir: Path) -> Path:
+    Trainer(cfg, run_dir).train()
+    return run_dir
+
+
+def test_population_of_one_is_the_solo_run(tmp_path: Path) -> None:
+    cfg = compose_config(["+algo=ddpg", *TINY, "seed=4"])
+    (result,) = train_population([cfg], [tmp_path / "pop"])
+    assert result.last_checkpoint is not None and result.episodes > 0
+    _assert_same_run(tmp_path / "pop", _solo(cfg, tmp_path / "solo"))
+
+
+@pytest.mark.parametrize("impl", ["vmap", "bmm"])
+def test_stacked_update_is_each_members_solo_update(impl: str) -> None:
+    cfgs = [compose_config(["+algo=egac", *TINY, *m]) for m in EGAC_MEMBERS]
+    cfgs[2].algo.arc.cutoff_step = 2  # the guide switches off for one member mid-way
+    pop = PopulationLearner(cfgs, 9, 3, 0.05, torch.device("cpu"), impl)
+    solos = [ALGOS["egac"].learner(9, 3, 0.05, c.algo, "cpu", c.seed) for c in cfgs]
+    gen = torch.Generator().manual_seed(0)
+    for step in range(4):
+        obs = 0.1 * torch.randn(4, 32, 9, generator=gen)
+        batch = Batch(obs, 0.05 * torch.rand(4, 32, 3, generator=gen),
+                      -torch.rand(4, 32, generator=gen),
+                      obs + 0.01 * torch.randn(4, 32, 9, generator=gen),
+                      (torch.rand(4, 32, generator=gen) < 0.1).float())
+        got = pop.update(batch, step)
+        for k, solo in enumerate(solos):
+            want = solo.update(Batch(*(getattr(batch, f.name)[k]
+                                       for f in dataclasses.fields(batch))), step)
+            for name, v in want.items():
+                torch.testing.assert_close(got[name][k], v, rtol=1e-5, atol=1e-6)
+    for k, solo in enumerate(solos):
+        got_sd = dict(_float_tensors(pop.member_state_dict(k)))
+        for name, t in _float_tensors(solo.state_dict()):
+            torch.testing.assert_close(got_sd[name], t, rtol=0, atol=1e-6, msg=name)
+
+
+EGAC_MEMBERS = [["seed=1"], ["seed=2", "algo.lr_actor=3e-3", "algo.arc.eta_cap=0.1"],
+                ["seed=3", "algo.arc.cutoff_step=100", "algo.lr_critic=2e-3"],
+                ["seed=2", "algo.arc.eta_cap=0.5", "algo.encourager.theta_e=[0.3,0.1]"]]
+
+
+@pytest.fixture(scope="module")
+def egac_population(tmp_path_factory: pytest.TempPathFactory) -> tuple[list, list[Path]]:
+    root = tmp_path_factory.mktemp("egac_pop")
+    cfgs = [compose_config(["+algo=egac", *TINY, *m]) for m in EGAC_MEMBERS]
+    dirs = [root / f"m{k}" for k in range(len(cfgs))]
+    train_population(cfgs, dirs)
+    return cfgs, dirs
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_member_inside_four_is_the_member_alone(egac_population, tmp_path: Path,
+                                                k: int) -> None:
+    cfgs, dirs = egac_population
+    _assert_same_run(dirs[k], _solo(cfgs[k], tmp_path / "solo"), param_atol=0.15)
+
+
+def test_member_checkpoint_loads_as_a_solo_learner(egac_population) -> None:
+    cfgs, dirs = egac_population
+    policy = load_policy(dirs[2])
+    assert policy.config.algo.arc.cutoff_step == 100 and policy.config.seed == 3
+    ckpt = load_checkpoint(dirs[2])
+    env = ARAEnv(cfgs[2].env)
+    learner = make_learner(cfgs[2], env, torch.device("cpu"))
+    learner.load_state_dict(ckpt["state"]["learner"])
+    obs = torch.zeros(2, 9)
+    torch.testing.assert_close(learner.act(obs, 10**6, explore=False),
+                               policy.learner.act(obs, 10**6, explore=False))
+    env.load_state_dict(ckpt["state"]["env"])  # the member's envs, in the solo format
+
+
+def test_members_differing_in_a_shared_key_are_refused(tmp_path: Path) -> None:
+    a = compose_config(["+algo=ddpg", *TINY])
+    b = compose_config(["+algo=ddpg", *TINY, "seed=1", "algo.batch_size=16"])
+    with pytest.raises(ConfigError, match=r"algo\.batch_size: members of a population must "
+                                          r"share it \(member 0: 32, member 1: 16\)"):
+        train_population([a, b], [tmp_path / "a", tmp_path / "b"])
+    assert not (tmp_path / "a").exists()
+
+
+def test_dropout_is_refused_with_the_reason(tmp_path: Path) -> None:
+    cfg = compose_config(["+algo=ddpg", *TINY, "algo.dropout=0.5"])
+    with pytest.raises(ConfigError, match="algo.dropout: must be 0 in a population.*global"):
+        train_population([cfg], [tmp_path / "a"])
