@@ -41,7 +41,8 @@ class Batch:
 
 
 _FLOAT_FIELDS = ("obs", "action", "reward", "next_obs")
-_FIELDS = (*_FLOAT_FIELDS, "terminated")
+FIELDS = (*_FLOAT_FIELDS, "terminated")
+"""The storage tensors of a transition, in :class:`Batch` order."""
 
 
 class ReplayBuffer:
@@ -93,12 +94,12 @@ class ReplayBuffer:
     @property
     def bytes_per_transition(self) -> int:
         """Storage bytes of one transition (4 · (2·obs_dim + act_dim + 1) + 1)."""
-        return sum(getattr(self, k)[0].nbytes for k in _FIELDS)
+        return sum(getattr(self, k)[0].nbytes for k in FIELDS)
 
     @property
     def nbytes(self) -> int:
         """Bytes of the preallocated storage tensors (all ``capacity`` rows)."""
-        return sum(getattr(self, k).nbytes for k in _FIELDS)
+        return sum(getattr(self, k).nbytes for k in FIELDS)
 
     def _check(self, name: str, x: Tensor, shape: tuple[int, ...], floating: bool) -> None:
         if not isinstance(x, Tensor):
@@ -143,7 +144,7 @@ class ReplayBuffer:
             raise ValueError(f"obs: batch of n = {n} transitions exceeds capacity {self.capacity}")
         first = min(n, self.capacity - self.pos)
         rest = n - first
-        for name, x in zip(_FIELDS, (obs, action, reward, next_obs, terminated), strict=True):
+        for name, x in zip(FIELDS, (obs, action, reward, next_obs, terminated), strict=True):
             store = getattr(self, name)
             store[self.pos : self.pos + first] = x[:first]
             if rest:
@@ -184,7 +185,7 @@ class ReplayBuffer:
         """
         rows = self.size if filled_only else self.capacity
         sd: dict[str, Any] = {}
-        for k in _FIELDS:
+        for k in FIELDS:
             t = getattr(self, k)
             sd[k] = t if rows == self.capacity else t[:rows].clone()
         sd.update(
@@ -202,7 +203,7 @@ class ReplayBuffer:
             raise ValueError(f"capacity: checkpoint has {sd['capacity']}, buffer has "
                              f"{self.capacity}")
         size, pos = int(sd["size"]), int(sd["pos"])
-        for k in _FIELDS:
+        for k in FIELDS:
             src, store = sd[k], getattr(self, k)
             rows = src.shape[0]
             if rows not in (size, self.capacity) or src.shape[1:] != store.shape[1:]:

@@ -78,7 +78,8 @@ RESUMABLE_CHANGES = ("resume", "threads", "device", "train.total_steps",
                      "train.progress_bar", "train.log_interval", "train.checkpoint_interval",
                      "train.save_buffer")
 """Config keys a resumed run may change without changing what it computes."""
-_HPARAM_SKIP = ("resume", "threads", "train.progress_bar")
+HPARAM_SKIP = ("resume", "threads", "train.progress_bar")
+"""Config keys left out of the TensorBoard hyper-parameters: they do not change results."""
 
 
 class NonFiniteError(RuntimeError):
@@ -217,14 +218,14 @@ def make_buffer(cfg: Config, env: ARAEnv, device: torch.device) -> ReplayBuffer:
                         derive_seed(cfg.seed, 1))
 
 
-def _float_tensors(tree: Any, prefix: str = "") -> list[tuple[str, Tensor]]:
+def float_tensors(tree: Any, prefix: str = "") -> list[tuple[str, Tensor]]:
     """``(dotted name, tensor)`` of every floating tensor in a nested state dict."""
     if isinstance(tree, Tensor):
         return [(prefix, tree)] if tree.is_floating_point() else []
     if isinstance(tree, dict):
-        return [x for k, v in tree.items() for x in _float_tensors(v, f"{prefix}.{k}")]
+        return [x for k, v in tree.items() for x in float_tensors(v, f"{prefix}.{k}")]
     if isinstance(tree, list | tuple):
-        return [x for i, v in enumerate(tree) for x in _float_tensors(v, f"{prefix}.{i}")]
+        return [x for i, v in enumerate(tree) for x in float_tensors(v, f"{prefix}.{i}")]
     return []
 
 
@@ -270,7 +271,7 @@ class Trainer:
         if ckpt is not None:
             self._resume(ckpt)
         hparams = {k: v for k, v in flatten_hparams(self.config_tree).items()
-                   if k not in _HPARAM_SKIP}
+                   if k not in HPARAM_SKIP}
         self.logger = Logger(self.run_dir, self.env.num_envs, hparams,
                              cfg.train.stats_window,
                              resume_step=self.global_step if in_place else None)
@@ -384,7 +385,7 @@ class Trainer:
             for k, v in means.items():
                 if not np.isfinite(v):
                     self._stop(f"non-finite train/{k} ({v})")
-        tensors = _float_tensors(self.learner.state_dict(), "learner")
+        tensors = float_tensors(self.learner.state_dict(), "learner")
         if tensors and not bool(torch.stack([t.isfinite().all() for _, t in tensors]).all()):
             bad = next(name for name, t in tensors if not bool(t.isfinite().all()))
             self._stop(f"non-finite values in {bad}")
