@@ -130,6 +130,10 @@ def save_checkpoint(path: str | Path, meta: Mapping[str, Any], config: Mapping[s
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+    # A process killed mid-write (kill -9, power loss) leaves its temporary file behind:
+    # nothing reads it, so the next successful write clears it away.
+    for stale in path.parent.glob(".step_*.pt.tmp-*"):
+        stale.unlink(missing_ok=True)
     return path
 
 

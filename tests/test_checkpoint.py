@@ -121,3 +121,13 @@ def test_every_flipped_byte_and_every_truncation_is_detected(sealed: bytes,
     cut = data.draw(st.integers(0, n - 1), label="cut")
     assert refused(sealed[:cut]), f"truncated at {cut} of {n}"
     assert not refused(sealed)
+
+
+def test_a_write_clears_the_temporary_files_of_killed_writes(tmp_path: Path) -> None:
+    first = write(tmp_path, 10)
+    stale = first.parent / ".step_000000020.pt.tmp-99999"  # a writer killed mid-write
+    stale.write_bytes(b"half a checkpoint")
+    write(tmp_path, 20)
+    assert not stale.exists()
+    assert sorted(p.name for p in first.parent.iterdir()) == ["step_000000010.pt",
+                                                              "step_000000020.pt"]
