@@ -98,16 +98,20 @@ def check_writable(run_dir: str | Path, files: Sequence[str] = ("episodes.csv",)
     Each directory is made if missing and a probe file is created in it and removed, so the
     check is what the kernel allows — root ignores permission bits, not an immutable
     directory (``chattr +i``), a read-only mount or a file where a directory must be — and
-    leaves no file behind.
+    leaves no file behind: a ``checkpoints/`` made for the probe is removed again, so a run
+    refused later (a bad config value) leaves nothing in a fresh run dir.
     """
     run_dir = Path(run_dir)
     where = run_dir
     try:
         for where in (run_dir, run_dir / CHECKPOINT_DIR):
+            made = not where.exists()
             where.mkdir(parents=True, exist_ok=True)
             fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=where)
             os.close(fd)
             os.unlink(probe)
+            if made and where != run_dir:
+                where.rmdir()
         for name in files:
             where = run_dir / name
             if where.exists():
