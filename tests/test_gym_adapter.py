@@ -177,6 +177,34 @@ def test_config_overrides_reach_the_simulator_and_bad_keys_are_named():
         ARAGymEnv().step(np.zeros(4, np.float32))
 
 
+@pytest.mark.parametrize(("action", "error", "message"), [
+    (np.array([True, False, True]), TypeError, "expected floating-point values.*bool"),
+    (np.array([0.01 + 1j, 0.0, 0.0]), TypeError, "expected floating-point values.*complex"),
+    (np.zeros(3, dtype=np.int64), TypeError, "expected floating-point values.*int64"),
+    (None, TypeError, r"expected an array of shape \((1, )?3,?\) of floats, got None"),
+    (np.array([np.nan, 0.0, 0.0]), ValueError, "non-finite"),
+])
+def test_bad_actions_are_refused_as_araenv_refuses_them(action, error, message) -> None:
+    env = ARAGymEnv()
+    env.reset(seed=0)
+    with pytest.raises(error, match=message):
+        env.step(action)
+    vec = ARAVectorEnv(num_envs=1)
+    vec.reset(seed=0)
+    with pytest.raises(error, match=message):
+        vec.step(None if action is None else np.asarray(action)[None])
+
+
+def test_a_finite_float64_beyond_float32_saturates_as_in_araenv() -> None:
+    # 1e300 is finite: ARAEnv clamps it to the bound, so the adapter must not call it inf.
+    env = ARAGymEnv()
+    env.reset(seed=0)
+    big = env.step(np.array([1e300, 0.0, 0.0]))[0]
+    env.reset(seed=0)
+    at_bound = env.step(np.array([0.05, 0.0, 0.0], np.float32))[0]
+    np.testing.assert_array_equal(big, at_bound)
+
+
 def test_make_vec_uses_the_batched_simulator_with_same_step_autoreset():
     envs = gym.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point",
                         env_cfg=SHORT)

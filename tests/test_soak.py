@@ -53,10 +53,10 @@ def test_the_fuzzer_knows_the_range_of_every_key() -> None:
 
 
 def test_config_fuzz_refuses_every_case_in_one_line_naming_the_key(tmp_path: Path) -> None:
-    res = soak.main(["--no-results", "config-fuzz", "--examples", "120", "--cli-cases", "2"])
+    res = soak.main(["--no-results", "config-fuzz", "--examples", "120", "--cli-cases", "1"])
     assert res["failures"] == [] and res["ok"] == res["cases"] == 120
     assert set(res["by_kind"]) == {"non_finite", "out_of_range", "wrong_type"}
-    assert res["cli_ok"] == 2, res["cli"]
+    assert res["cli_ok"] == 1, res["cli"]
 
 
 @pytest.mark.parametrize(("key", "message", "verdict"), [

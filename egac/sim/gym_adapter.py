@@ -131,6 +131,23 @@ def to_host(*tensors: Tensor, pack: bool | None = None) -> list[np.ndarray]:
     return out
 
 
+def as_action(action: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """``action`` as an array for :class:`ARAEnv`, under ARAEnv's own rules: real
+    floating-point values of exactly ``shape`` (no bool, int, complex or ``None`` cast in
+    silently), kept in their own precision so that the simulator's finiteness check and
+    its clamp to ±bound see what was given (a finite 1e300 saturates, as in ARAEnv; NaN
+    and inf are refused there, the state left unchanged)."""
+    if action is None:
+        raise TypeError(f"{name}: expected an array of shape {shape} of floats, got None")
+    a = np.asarray(action)
+    if not np.issubdtype(a.dtype, np.floating):
+        raise TypeError(f"{name}: expected floating-point values (as ARAEnv takes), got "
+                        f"dtype {a.dtype}; pass e.g. np.asarray(a, dtype=np.float32)")
+    if a.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
+    return np.ascontiguousarray(a)
+
+
 def _check_no_options(options: dict[str, Any] | None, cls: str) -> None:
     if options:
         raise ValueError(f"options: {cls} takes no reset options, got {sorted(options)}; "
@@ -201,9 +218,7 @@ class ARAGymEnv(gym.Env[np.ndarray, np.ndarray]):
     def step(
         self, action: np.ndarray
     ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        a = np.asarray(action, dtype=np.float32)
-        if a.shape != (ACT_DIM,):
-            raise ValueError(f"action: expected shape ({ACT_DIM},), got {a.shape}")
+        a = as_action(action, (ACT_DIM,), "action")
         out = self.sim.step(torch.from_numpy(a).reshape(1, ACT_DIM).to(self.sim.device))
         obs, final_obs, reward, error, term, trunc, success = to_host(
             out.obs, out.final_obs, out.reward, out.error, out.terminated, out.truncated,
@@ -286,10 +301,7 @@ class ARAVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     def step(
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        a = np.asarray(actions, dtype=np.float32)
-        if a.shape != (self.num_envs, ACT_DIM):
-            raise ValueError(f"actions: expected shape ({self.num_envs}, {ACT_DIM}) "
-                             f"(num_envs, 3), got {a.shape}")
+        a = as_action(actions, (self.num_envs, ACT_DIM), "actions")
         out = self.sim.step(torch.from_numpy(a).to(self.sim.device))
         obs, final_obs, reward, error, term, trunc, success = to_host(
             out.obs, out.final_obs, out.reward, out.error, out.terminated, out.truncated,
