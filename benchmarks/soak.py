@@ -57,6 +57,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from egac import provenance
 from egac.checkpoint import CHECKPOINT_DIR, latest_checkpoint, load_checkpoint
 from egac.compose import compose
 from egac.config import ALGOS, ConfigError, composition_error, resolve_device, validate
@@ -75,7 +76,9 @@ def write_subsection(path: Path, name: str, lines: list[str]) -> None:
     if not path.exists() or SECTION_TITLE not in path.read_text():
         write_section(path, SECTION_TITLE + "\n", f"{SECTION_TITLE}\n", f"{SECTION_TITLE}\n")
     begin, end = f"<!-- soak-{name}:begin -->", f"<!-- soak-{name}:end -->"
-    write_section(path, "\n".join([begin, *lines, end]) + "\n", begin, end)
+    stamp = (f"_{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+             f"{provenance.machine_summary()}, code {provenance.code_version()}._")
+    write_section(path, "\n".join([begin, *lines, "", stamp, end]) + "\n", begin, end)
 
 
 # ------------------------------------------------------------------------ env-steps
@@ -685,6 +688,9 @@ def run_checkpoint_damage(args: argparse.Namespace) -> dict[str, Any]:
 def checkpoint_damage_lines(res: dict[str, Any]) -> list[str]:
     n = res["flips"] + res["cuts"]
     return [
+        f"### Checkpoint damage (`soak.py checkpoint-damage`): {res['detected']}/{n} damaged "
+        "copies refused",
+        "",
         f"Checkpoint damage: a {res['file_bytes']:,}-byte checkpoint of a 1 200-step Eg-ac "
         f"run (replay buffer inside), {res['flips']} single-byte flips and {res['cuts']} "
         f"truncations at seeded random offsets: **{res['detected']}/{n} refused** "
