@@ -18,6 +18,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from egac.generators import load_generator_state
+
 
 @dataclass(frozen=True)
 class Batch:
@@ -211,4 +213,4 @@ class ReplayBuffer:
                                  f"buffer rows {tuple(store.shape[1:])} with size {size}")
             store[:rows].copy_(src)
         self.size, self.pos = size, pos
-        self.generator.set_state(sd["generator"].cpu())
+        load_generator_state(self.generator, sd["generator"], "replay buffer")

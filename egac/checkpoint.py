@@ -130,11 +130,26 @@ def save_checkpoint(path: str | Path, meta: Mapping[str, Any], config: Mapping[s
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
-    # A process killed mid-write (kill -9, power loss) leaves its temporary file behind:
-    # nothing reads it, so the next successful write clears it away.
+    # A process killed mid-write (kill -9) leaves its temporary file behind: nothing reads
+    # it, so the next successful write clears away those of writers no longer alive.
     for stale in path.parent.glob(".step_*.pt.tmp-*"):
-        stale.unlink(missing_ok=True)
+        if not _writer_alive(stale):
+            stale.unlink(missing_ok=True)
     return path
+
+
+def _writer_alive(tmp: Path) -> bool:
+    """Whether the process that names ``tmp`` (``….tmp-<pid>``) still runs on this host."""
+    pid = tmp.name.rsplit("-", 1)[-1]
+    if not pid.isdigit():
+        return True  # not ours to judge: keep it
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # alive, another user's
+    return True
 
 
 def latest_checkpoint(directory: str | Path) -> Path | None:

@@ -131,3 +131,44 @@ def test_a_write_clears_the_temporary_files_of_killed_writes(tmp_path: Path) -> 
     assert not stale.exists()
     assert sorted(p.name for p in first.parent.iterdir()) == ["step_000000010.pt",
                                                               "step_000000020.pt"]
+
+
+def test_the_cleanup_keeps_the_temporary_file_of_a_live_writer(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    write(tmp_path, 10)
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        ckpts = tmp_path / "checkpoints"
+        theirs = ckpts / f".step_000000030.pt.tmp-{live.pid}"  # another process mid-write
+        theirs.write_bytes(b"being written")
+        write(tmp_path, 20)
+        assert theirs.exists()
+    finally:
+        live.kill()
+        live.wait()
+    write(tmp_path, 40)  # that writer is gone now: its file is stale
+    assert not theirs.exists()
+
+
+def test_a_generator_state_of_another_device_type_reseeds_deterministically(
+        caplog: pytest.LogCaptureFixture) -> None:
+    from egac.generators import load_generator_state
+
+    cuda_like = torch.arange(16, dtype=torch.uint8)  # a CUDA (Philox) state is 16 bytes
+    draws = []
+    for _ in range(2):
+        g = torch.Generator()
+        with caplog.at_level(logging.WARNING, logger="egac.generators"):
+            load_generator_state(g, cuda_like, "test learner")
+        draws.append(torch.rand(4, generator=g))
+    assert torch.equal(draws[0], draws[1])
+    assert "test learner: the checkpoint's generator state was written on another device" \
+        in caplog.text
+    same = torch.Generator().manual_seed(3)
+    g = torch.Generator()
+    load_generator_state(g, same.get_state(), "x")  # the same device type: restored exactly
+    assert torch.equal(torch.rand(4, generator=g), torch.rand(4, generator=same))
+    with pytest.raises(RuntimeError):  # the right size but not a valid state: not masked
+        load_generator_state(torch.Generator(), torch.zeros(5056, dtype=torch.uint8), "x")

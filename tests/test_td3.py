@@ -67,11 +67,11 @@ def test_target_takes_the_smaller_twin_value_of_the_smoothed_target_action() -> 
     expected = batch.reward + 0.9 * (1 - batch.terminated) * torch.minimum(q1, q2)
     torch.testing.assert_close(y, expected)
     assert (noise.abs() > clip).any()  # the clip was exercised
-    # Twin critics' loss: the mean of the two squared TD errors.
+    # Twin critics' loss: the sum of the two squared TD errors (Fujimoto et al., SB3's TD3).
     loss = compute_loss_q(agent.critic, batch, y)
     with torch.no_grad():
         c1, c2 = agent.critic(batch.obs, batch.action)
-    torch.testing.assert_close(loss, 0.5 * ((c1 - y).pow(2).mean() + (c2 - y).pow(2).mean()))
+    torch.testing.assert_close(loss, (c1 - y).pow(2).mean() + (c2 - y).pow(2).mean())
 
 
 @pytest.mark.parametrize("compiled", [False, True])
@@ -84,12 +84,14 @@ def test_actor_and_targets_step_every_policy_delay_updates(compiled: bool) -> No
         actor_moves.append(moved(a, agent.actor))
         target_moves.append(moved(t, agent.actor_target))
         critic_moves.append(moved(c, agent.critic))
-    assert actor_moves == [True, False, False, True, False, False]
+    # Counted as Fujimoto et al. and SB3 count: the actor's first step is the delay-th update.
+    assert actor_moves == [False, False, True, False, False, True]
     assert target_moves == actor_moves
     assert all(critic_moves)
-    # An update without an actor step reports the actor's last loss again.
-    assert torch.equal(losses[1]["actor_loss"], losses[0]["actor_loss"])
-    assert not torch.equal(losses[3]["actor_loss"], losses[0]["actor_loss"])
+    # An update without an actor step reports the actor's last loss again (0 before any).
+    assert float(losses[0]["actor_loss"]) == 0.0
+    assert torch.equal(losses[3]["actor_loss"], losses[2]["actor_loss"])
+    assert not torch.equal(losses[5]["actor_loss"], losses[2]["actor_loss"])
 
 
 def test_checkpoint_between_delayed_steps_resumes_exactly() -> None:

@@ -38,6 +38,7 @@ from torch.func import functional_call, grad_and_value
 from egac.algos.functional import Adam, Step, adam_step, detached, mode
 from egac.buffer import Batch
 from egac.checks import check, check_finite
+from egac.generators import load_generator_state
 
 M = TypeVar("M", bound=nn.Module)
 
@@ -258,7 +259,8 @@ class OffPolicyLearner(Learner):
             # parameters (nn.Parameter) are static already, Adam's tensors are not.
             for opt in self.optimisers.values():
                 if opt is not None:
-                    for t in (*opt.exp_avg, *opt.exp_avg_sq, opt.step):
+                    plain = [p for p in opt.params if not isinstance(p, nn.Parameter)]
+                    for t in (*opt.exp_avg, *opt.exp_avg_sq, opt.step, *plain):  # SAC's log α
                         torch._dynamo.mark_static_address(t)
         self._step = Step(self._update, f"{self.NAME} update", compile=cfg.compile,
                           cuda_graphs=cuda_graphs)
@@ -358,4 +360,4 @@ class OffPolicyLearner(Learner):
         for name, opt in self.optimisers.items():
             if opt is not None:
                 opt.load_state_dict(sd[name])
-        self.generator.set_state(sd["generator"].cpu())
+        load_generator_state(self.generator, sd["generator"], f"{self.NAME} learner")

@@ -142,7 +142,8 @@ class Step:
             fails — on the first call or a later graph (Eg-ac's second at its cutoff,
             another batch shape) — it warns once, naming the error, and runs ``fn``
             uncompiled from then on. With ``fullgraph=True`` a graph that cannot be
-            captured fails before any of it runs, so no half-done update is left behind.
+            captured fails before any of it runs, so no half-done update is left behind;
+            an error raised while a compiled graph runs (out of memory) is raised as is.
         cuda_graphs: with ``compile``, replay the compiled graph as a CUDA graph (CUDA
             tensors only; the caller marks mutated non-parameter inputs static). Each call
             starts a new graph step and returns copies of the graph's outputs, which the
@@ -190,7 +191,11 @@ class Step:
             out = self._compiled(*args)
             if self.cuda_graphs:
                 out = tree_map(lambda x: x.clone() if isinstance(x, Tensor) else x, out)
-        except Exception as err:  # any compiler failure falls back to the plain update
+        except Exception as err:
+            if not _is_compile_error(err):
+                # Raised while the compiled update ran (out of memory, say): parameters and
+                # Adam state may be half-updated, so a re-run would apply a step twice.
+                raise
             self.compiled = False
             log.warning("%s: torch.compile failed (%s: %s); running the update uncompiled "
                         "instead (set algo.compile=false to skip compiling)",
@@ -200,6 +205,19 @@ class Step:
         if first:
             self.compile_seconds = time.perf_counter() - t0
         return out
+
+
+def _is_compile_error(err: BaseException) -> bool:
+    """An error of tracing or compiling (dynamo, inductor), raised before the graph runs
+    (``fullgraph=True``): safe to answer with the uncompiled update."""
+    for e in (err, err.__cause__):
+        if e is None:
+            continue
+        if isinstance(e, torch._dynamo.exc.TorchDynamoException):
+            return True
+        if type(e).__module__.startswith(("torch._dynamo", "torch._inductor")):
+            return True
+    return False
 
 
 def mode(module: torch.nn.Module, train: bool) -> None:

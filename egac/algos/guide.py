@@ -13,6 +13,7 @@ import torch
 from torch import Tensor
 
 from egac.checks import check, check_finite
+from egac.generators import load_generator_state
 from egac.sim import kinematics as kin
 from egac.sim.dynamics import wrap_angle
 from egac.sim.obs import tracking_error
@@ -170,7 +171,7 @@ class ARC:
         return {"generator": self.generator.get_state()}
 
     def load_state_dict(self, sd: dict) -> None:
-        self.generator.set_state(sd["generator"].cpu())
+        load_generator_state(self.generator, sd["generator"], "ARC")
 
 
 # ---------------------------------------------------------------------------------- HRLP

@@ -137,11 +137,11 @@ def compute_q_target(actor_target: nn.Module, critic_target: nn.Module, batch: B
 def compute_loss_q(critic: Callable[[Tensor, Tensor], Tensor | tuple[Tensor, ...]],
                    batch: Batch, q_target: Tensor) -> Tensor:
     """Eq. 7: mean squared TD error (1/X) Σ (y_i − Q(s_i, a_i))², a 0-d tensor; with
-    twin critics the mean of the two critics' (SB3's 0.5 · sum)."""
+    twin critics the sum of the two critics' (Fujimoto et al.'s and SB3's TD3)."""
     q = critic(batch.obs, batch.action)
     if not isinstance(q, tuple):
         return (q - q_target).pow(2).mean()
-    return 0.5 * ((q[0] - q_target).pow(2).mean() + (q[1] - q_target).pow(2).mean())
+    return (q[0] - q_target).pow(2).mean() + (q[1] - q_target).pow(2).mean()
 
 
 def compute_loss_pi(actor: Callable[[Tensor], Tensor], critic: Callable[[Tensor, Tensor], Tensor],
@@ -168,8 +168,8 @@ class TD3(OffPolicyLearner):
             attribute, so a composing learner (Eg-ac) may set it after construction.
 
     Between updates the learner counts its updates (``policy_delay``) and keeps the last
-    actor loss: an update without an actor step reports it again, so ``actor_loss``
-    averages over the actor's own steps (each counted ``policy_delay`` times).
+    actor loss: an update without an actor step reports it again (0 before the first actor
+    step), so ``actor_loss`` averages over the actor's own steps.
     """
 
     NAME = "TD3"
@@ -233,8 +233,10 @@ class TD3(OffPolicyLearner):
 
     # ---------------------------------------------------------------------------- learning
     def update_args(self, batch: Batch, global_step: int) -> tuple[Any, ...]:
-        actor_step = self.n_updates % self.variant.policy_delay == 0
+        # Counted first, as Fujimoto et al. and SB3 do: with delay 2 the actor steps on
+        # updates 2, 4, ... (delay 1, DDPG: every update).
         self.n_updates += 1
+        actor_step = self.n_updates % self.variant.policy_delay == 0
         smoothing = None
         if self._smoothing_std > 0.0:
             smoothing = self._smoothing_std * torch.randn(
