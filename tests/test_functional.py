@@ -249,3 +249,19 @@ def test_adam_refuses_a_state_for_other_tensors() -> None:
     other = torch.optim.Adam([torch.zeros(3, requires_grad=True)], lr=1e-3)
     with pytest.raises(ValueError, match="state for \\[1\\] tensors, this optimiser has 2"):
         adam.load_state_dict(other.state_dict())
+
+
+def test_an_error_while_the_compiled_update_runs_is_raised_not_rerun() -> None:
+    # E.g. out of memory after the critic's Adam step: re-running it uncompiled would
+    # apply that step twice, so only compile errors fall back.
+    agent = make("ddpg", True)
+
+    def mid_graph(*args: Any) -> Any:
+        raise RuntimeError("CUDA out of memory (simulated)")
+
+    agent._step._compiled = mid_graph
+    before = state(agent)
+    with pytest.raises(RuntimeError, match="out of memory"):
+        agent.update(batch(0), 100)
+    assert agent._step.compiled  # still compiled: not silently switched off
+    assert all(torch.equal(v, state(agent)[k]) for k, v in before.items())

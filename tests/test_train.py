@@ -575,7 +575,9 @@ def test_the_first_compiled_update_is_announced_and_timed(
 def test_a_failed_compile_is_reported_and_the_run_goes_on(
         tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     def failing(*args: Any) -> Any:
-        raise RuntimeError("no compiler here")
+        # What dynamo raises for a graph it cannot capture (fullgraph): a compile error,
+        # which the step answers with the uncompiled update.
+        raise torch._dynamo.exc.Unsupported("no compiler here")
 
     trainer = _compiled_trainer(tmp_path, failing)
     with caplog.at_level("INFO"):
