@@ -26,6 +26,7 @@ from egac.algos.functional import mode
 from egac.buffer import Batch
 from egac.sim.config import EnvConfig, TargetConfig
 from egac.sim.env import ARAEnv
+from egac.trainer import float_tensors
 
 LEARNERS: dict[str, tuple[type, type]] = {
     "ddpg": (DDPG, DDPGConfig), "td3": (TD3, TD3Config), "sac": (SAC, SACConfig),
@@ -102,14 +103,7 @@ def update_parity(algo: str, device_a: str, device_b: str, compile: bool = False
         for k in metrics[0]:
             out[f"metric/{k}"] = max(out.get(f"metric/{k}", 0.0),
                                      _max_diff(metrics[0][k], metrics[1][k]))
-    states = [_flat(x.state_dict()) for x in learners]
+    states = [dict(float_tensors(x.state_dict())) for x in learners]
     out["state"] = max((_max_diff(v, states[1][k]) for k, v in states[0].items()), default=0.0)
     return out
 
-
-def _flat(tree: Any, prefix: str = "") -> dict[str, Tensor]:
-    if isinstance(tree, Tensor):
-        return {prefix: tree} if tree.is_floating_point() else {}
-    if isinstance(tree, dict):
-        return {k: v for key, sub in tree.items() for k, v in _flat(sub, f"{prefix}.{key}").items()}
-    return {}

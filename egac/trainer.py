@@ -222,6 +222,13 @@ def make_buffer(cfg: Config, env: ARAEnv, device: torch.device) -> ReplayBuffer:
                         derive_seed(cfg.seed, 1))
 
 
+def add_metrics(sums: dict[str, Tensor], metrics: dict[str, Tensor]) -> None:
+    """Add one update's detached metrics to the running ``sums``, on the device (no sync)."""
+    for name, value in metrics.items():
+        acc = sums.get(name)
+        sums[name] = value if acc is None else acc + value
+
+
 def float_tensors(tree: Any, prefix: str = "") -> list[tuple[str, Tensor]]:
     """``(dotted name, tensor)`` of every floating tensor in a nested state dict."""
     if isinstance(tree, Tensor):
@@ -526,9 +533,7 @@ class Trainer:
                             metrics = self._first_compiled_update(bar, batch_size, step)
                         else:
                             metrics = learner.update(buffer.sample(batch_size), step)
-                        for name, value in metrics.items():
-                            acc = self._acc.get(name)
-                            self._acc[name] = value if acc is None else acc + value
+                        add_metrics(self._acc, metrics)
                         self._acc_count += 1
                     self.updates += k
 

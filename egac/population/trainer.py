@@ -40,6 +40,7 @@ from egac.trainer import (
     HPARAM_SKIP,
     NonFiniteError,
     TrainResult,
+    add_metrics,
     derive_seed,
     rng_state,
     seed_everything,
@@ -232,9 +233,7 @@ class PopulationTrainer:
                     self.pending_updates -= u
                     for _ in range(u):
                         metrics = learner.update(buffer.sample(batch_size), step)
-                        for name, value in metrics.items():
-                            acc = self._acc.get(name)
-                            self._acc[name] = value if acc is None else acc + value
+                        add_metrics(self._acc, metrics)
                         self._acc_count += 1
                     self.updates += u
 
