@@ -16,13 +16,18 @@ TRAIN_STEPS ?= 3000
 .PHONY: venv train test lint bench clean
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+PLUGIN := plugins/hydra_egac_population_launcher
+
+$(STAMP): pyproject.toml $(PLUGIN)/pyproject.toml $(wildcard $(PLUGIN)/hydra_plugins/*/*.py)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	# Install a CPU torch only where no torch is present: a CUDA torch already
 	# installed (e.g. on a GPU box) is kept, and pip never pulls the multi-GB CUDA wheel.
 	$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q $(TORCH_SPEC)
 	$(PY) -m pip install -q -e ".[dev,launchers,ray,figures]"
+	# hydra/launcher=population: a normal (not editable) install, so that Hydra's scan of
+	# the hydra_plugins namespace finds it (see its pyproject.toml).
+	$(PY) -m pip install -q ./$(PLUGIN)
 	touch $(STAMP)
 
 train: $(STAMP)
@@ -32,7 +37,7 @@ test: $(STAMP)
 	$(PY) -m pytest $(ARGS)
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check egac tests benchmarks
+	$(VENV)/bin/ruff check egac tests benchmarks plugins
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_sim.py

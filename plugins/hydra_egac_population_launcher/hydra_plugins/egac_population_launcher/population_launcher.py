@@ -1,0 +1,77 @@
+"""The population launcher plugin: ``python -m egac.train -m ... hydra/launcher=population``.
+
+Jobs that can share one computation (same learner, networks, batch and buffer size, env,
+total steps, device; members differ only in :data:`egac.population.trainer.MEMBER_KEYS`:
+seed, learning rates, γ, τ, exploration noise, the Eg-ac guide's keys ...) train as one
+population in this process; the others run as solo jobs, one after another. The work is in
+:mod:`egac.population.sweep`; the README's "Population sweeps" says when to use it.
+"""
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Optional
+
+from hydra.core.config_store import ConfigStore
+from hydra.core.utils import JobReturn
+from hydra.plugins.launcher import Launcher
+from hydra.types import HydraContext, TaskFunction
+from omegaconf import DictConfig
+
+# No `from __future__ import annotations` here: Hydra's plugin scan executes this module
+# outside sys.modules, where dataclasses cannot resolve string annotations.
+
+
+@dataclass
+class PopulationLauncherConf:
+    _target_: str = ("hydra_plugins.egac_population_launcher.population_launcher."
+                     "PopulationLauncher")
+    max_members: int = 64
+    """The most members one population holds; a larger group is split."""
+    memory_budget_gb: Optional[float] = None  # noqa: UP045 (see the import note)
+    """Split a group into populations whose replay buffers and network states fit this many
+    GB (null: no limit but ``max_members``)."""
+    threads: int = 0
+    """torch intra-op threads of a population (0: $OMP_NUM_THREADS, else all usable cores)."""
+    impl: str = "bmm"
+    """The batched update: ``bmm`` (stacked weights, batched products) or ``vmap``
+    (torch.func over the solo networks); see egac/population/learner.py."""
+
+
+ConfigStore.instance().store(group="hydra/launcher", name="population",
+                             node=PopulationLauncherConf, provider="egac")
+
+
+class PopulationLauncher(Launcher):
+    def __init__(self, max_members: int = 64, memory_budget_gb: float | None = None,
+                 threads: int = 0, impl: str = "bmm") -> None:
+        if max_members < 1:
+            raise ValueError(f"hydra.launcher.max_members: must be >= 1, got {max_members}")
+        if memory_budget_gb is not None and not memory_budget_gb > 0:
+            raise ValueError("hydra.launcher.memory_budget_gb: must be > 0 or null, got "
+                             f"{memory_budget_gb}")
+        if threads < 0:
+            raise ValueError(f"hydra.launcher.threads: must be >= 0, got {threads}")
+        if impl not in ("bmm", "vmap"):
+            raise ValueError(f"hydra.launcher.impl: must be bmm or vmap, got {impl!r}")
+        self.options: dict[str, Any] = dict(max_members=max_members,
+                                            memory_budget_gb=memory_budget_gb,
+                                            threads=threads, impl=impl)
+        self.config: Optional[DictConfig] = None  # noqa: UP045
+        self.task_function: Optional[TaskFunction] = None  # noqa: UP045
+        self.hydra_context: Optional[HydraContext] = None  # noqa: UP045
+
+    def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction,
+              config: DictConfig) -> None:
+        self.config = config
+        self.task_function = task_function
+        self.hydra_context = hydra_context
+
+    def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int
+               ) -> Sequence[JobReturn]:
+        # Imported here: Hydra imports every plugin module at start-up, for any command.
+        from egac.population.sweep import launch
+
+        assert self.config is not None and self.task_function is not None
+        assert self.hydra_context is not None
+        return launch(self.hydra_context, self.config, self.task_function, job_overrides,
+                      initial_job_idx, **self.options)

@@ -1,0 +1,104 @@
+"""``hydra/launcher=population``: real Hydra multiruns trained as populations (tiny budgets)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from omegaconf import OmegaConf
+
+from egac import analysis
+from egac.compose import compose
+from egac.config import validate
+from egac.population.sweep import Job, member_bytes, plan
+
+SHORT = ("+experiment=smoke", "train.total_steps=300", "env.max_episode_steps=40")
+
+
+def sweep(cwd: Path, out: str, *args: str, timeout: int = 300) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
+    return subprocess.run([sys.executable, "-m", "egac.train", "-m", *args, *SHORT,
+                           f"hydra.sweep.dir={out}"],
+                          cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def test_population_sweep_reads_like_the_joblib_sweep_of_the_same_grid(tmp_path: Path) -> None:
+    grid = ("+algo=egac", "algo.arc.eta_cap=0.1,0.3", "seed=0,1")
+    pop = sweep(tmp_path, "pop", *grid, "hydra/launcher=population")
+    assert pop.returncode == 0, pop.stderr[-3000:]
+    assert "jobs 0, 1, 2, 3 as one population" in pop.stderr
+    solo = sweep(tmp_path, "solo", *grid, "hydra/launcher=local", "hydra.launcher.n_jobs=2")
+    assert solo.returncode == 0, solo.stderr[-3000:]
+    a, b = analysis.load(tmp_path / "pop"), analysis.load(tmp_path / "solo")
+    keys = ["run", "algo", "overrides", "seed"]
+    assert sorted(a.runs["run"]) == sorted(b.runs["run"])
+    assert len(a.runs) == 4
+    cols = [c for c in b.runs.columns if c not in ("training_time_s", "path")]
+    pd.testing.assert_frame_equal(a.runs[cols].sort_values("run", ignore_index=True),
+                                  b.runs[cols].sort_values("run", ignore_index=True))
+    # The same tags at the same steps in every run (wall-clock tags aside).
+    assert set(map(tuple, a.scalars[[*keys, "step", "tag"]].values)) == set(
+        map(tuple, b.scalars[[*keys, "step", "tag"]].values))
+    # Members train as their solo runs do: the same episodes, returns to rounding.
+    ea = a.episodes.sort_values([*keys, "episode"], ignore_index=True)
+    eb = b.episodes.sort_values([*keys, "episode"], ignore_index=True)
+    assert len(ea) > 8
+    pd.testing.assert_frame_equal(ea[[*keys, "step", "episode", "length", "success"]],
+                                  eb[[*keys, "step", "episode", "length", "success"]])
+    np.testing.assert_allclose(ea["return"], eb["return"], rtol=1e-4, atol=1e-4)
+    for run in a.runs["run"]:
+        d = tmp_path / "pop" / run
+        assert (d / "checkpoints" / "step_000000300.pt").exists()
+        assert (d / "train.log").read_text().count("population of 4 members") >= 1
+        assert (OmegaConf.load(d / ".hydra" / "overrides.yaml")
+                == OmegaConf.load(tmp_path / "solo" / run / ".hydra" / "overrides.yaml"))
+
+
+def test_a_mixed_sweep_splits_into_populations_and_runs_sac_solo(tmp_path: Path) -> None:
+    proc = sweep(tmp_path, "mixed", "+algo=ddpg,egac,sac", "seed=0,1",
+                 "hydra/launcher=population")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    err = proc.stderr
+    assert "6 jobs in 4 units" in err
+    assert "jobs 0, 1 as one population" in err  # ddpg, seeds 0 and 1
+    assert "jobs 2, 3 as one population" in err  # egac
+    assert "job 4 runs solo (algo 'sac': populations train ddpg, egac so far)" in err
+    runs = analysis.load(tmp_path / "mixed").runs
+    assert sorted(runs["algo"]) == ["ddpg", "ddpg", "egac", "egac", "sac", "sac"]
+
+
+def test_a_job_that_cannot_start_fails_alone(tmp_path: Path) -> None:
+    proc = sweep(tmp_path, "bad", "+algo=egac", "algo.arc.eta_cap=0.3,2.0", "seed=0,1",
+                 "hydra/launcher=population")
+    assert proc.returncode != 0
+    assert "algo.arc.eta_cap: must be in [0, 1], got 2.0" in proc.stderr
+    good = [p for p in (tmp_path / "bad").iterdir() if "eta_cap=0.3" in p.name]
+    assert len(good) == 2
+    for d in good:
+        assert (d / "checkpoints" / "step_000000300.pt").exists()
+    assert "jobs 0, 1 as one population" in proc.stderr
+
+
+def _job(idx: int, *overrides: str, algo: str = "egac") -> Job:
+    cfg = compose([f"+algo={algo}", *overrides])
+    return Job(idx, list(overrides), cfg, cfg, Path(f"run{idx}"), typed=validate(cfg))
+
+
+def test_plan_groups_by_everything_but_member_keys_and_splits_by_budget() -> None:
+    jobs = [_job(0, "seed=0"), _job(1, "seed=1", "algo.arc.eta_cap=0.1"),
+            _job(2, "algo.batch_size=64"), _job(3, "seed=3"), _job(4, algo="sac")]
+    units = plan(jobs, max_members=64, memory_budget_gb=None)
+    assert [[j.idx for j in u.jobs] for u in units] == [[0, 1, 3], [2], [4]]
+    assert [u.solo_reason for u in units[:2]] == [None, "a population of one is a solo run"]
+    assert units[2].solo_reason is not None and "'sac'" in units[2].solo_reason
+    per = member_bytes(jobs[0].typed)
+    assert 20e6 < per < 60e6  # 100 000 buffer rows of ~100 B, and the networks
+    units = plan(jobs[:2] + jobs[3:4], max_members=64, memory_budget_gb=2.5 * per / 2**30)
+    assert [[j.idx for j in u.jobs] for u in units] == [[0, 1], [3]]
+    units = plan(jobs[:2] + jobs[3:4], max_members=1, memory_budget_gb=None)
+    assert [len(u.jobs) for u in units] == [1, 1, 1]
