@@ -97,7 +97,7 @@ def test_plan_groups_by_everything_but_member_keys_and_splits_by_budget() -> Non
     assert [u.solo_reason for u in units[:2]] == [None, "a population of one is a solo run"]
     assert units[2].solo_reason is not None and "'sac'" in units[2].solo_reason
     per = member_bytes(jobs[0].typed)
-    assert 20e6 < per < 60e6  # 100 000 buffer rows of ~100 B, and the networks
+    assert 10e6 < per < 30e6  # 100 000 buffer rows of 89 B, and the networks
     units = plan(jobs[:2] + jobs[3:4], max_members=64, memory_budget_gb=2.5 * per / 2**30)
     assert [[j.idx for j in u.jobs] for u in units] == [[0, 1], [3]]
     units = plan(jobs[:2] + jobs[3:4], max_members=1, memory_budget_gb=None)
