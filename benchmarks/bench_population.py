@@ -1,8 +1,22 @@
-"""Per-member update time of a population (egac/population/learner.py) at the paper's
-network sizes: DDPG, batch 100, one thread, K = 1, 4, 16, each way of batching (``vmap``
-of the member's update, ``bmm`` over stacked weights), against the solo learner's update.
+"""Population throughput against its floor (issue 12): member-steps/s of the population
+loop and the per-member update time, for K members at the paper's network sizes.
 
-    python benchmarks/bench_population.py [--ks 1 4 16] [--updates 20] [--compile] [--json]
+For each learner and K, in a fresh interpreter:
+
+- ``update ms/member``: one batched update of all K members (egac/population/learner.py,
+  warm, median over chunks), divided by K. Eg-ac is timed in its guided phase (the actor
+  loss through the blend, before ``cutoff_step``).
+- ``floor ms/member``: the update's matrix products (:func:`egac.flops.update_gemms`) at
+  the rate of a batched product measured in the same process — ``torch.bmm`` of
+  (K, batch, 256) × (K, 256, 256) in the update's precision — plus the optimiser's memory
+  traffic (Adam reads p, g, m, v and writes p, m, v; the Polyak step reads θ', θ and
+  writes θ'; the gradient is written once: 44 bytes per float32 parameter) at the
+  bandwidth of an in-place ``lerp_`` over 64 MB measured in the same process.
+- ``member-steps/s``: the population's training loop (act, env step, buffer, one update
+  per member per env step) in steady state, K × env steps per second.
+
+    python benchmarks/bench_population.py [--algos ddpg,egac] [--ks 1 4 16 64]
+        [--compile] [--precision fp32] [--threads 1] [--json FILE]
 """
 
 from __future__ import annotations
@@ -10,62 +24,181 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
+from typing import Any
 
 import torch
 
-from egac.algos.ddpg import DDPG
+from egac import profiling
 from egac.buffer import Batch
 from egac.compose import compose_config
-from egac.population.learner import IMPLS, PopulationLearner
+from egac.flops import critic_layers, gemm_flops, update_gemms
+from egac.population.learner import PopulationLearner
+from egac.population.trainer import PopulationTrainer
+
+OBS, ACT = 9, 3
+ADAM_POLYAK_BYTES = 44
+"""Bytes moved per float32 parameter by one Adam step and one Polyak step (module doc)."""
 
 
-def _batch(k: int | None, b: int, gen: torch.Generator) -> Batch:
-    lead = (b,) if k is None else (k, b)
-    obs = 0.1 * torch.randn(*lead, 9, generator=gen)
-    return Batch(obs, 0.05 * torch.rand(*lead, 3, generator=gen), -torch.rand(*lead, generator=gen),
-                 obs + 0.01 * torch.randn(*lead, 9, generator=gen),
-                 (torch.rand(*lead, generator=gen) < 0.05).float())
+def _overrides(spec: dict[str, Any]) -> list[str]:
+    out = [f"+algo={spec['algo']}", "device=cpu", f"algo.compile={spec['compile']}",
+           "train.progress_bar=false", "train.final_eval_episodes=0",
+           "train.checkpoint_interval=0", *spec.get("overrides", [])]
+    if spec.get("precision", "fp32") != "fp32":
+        out.append(f"algo.precision={spec['precision']}")
+    return out
 
 
-def _ms_per_update(update, batch: Batch, updates: int, warmup: int = 3) -> float:
-    for _ in range(warmup):
-        update(batch, 10**6)
+def _batch(k: int, b: int, gen: torch.Generator) -> Batch:
+    obs = 0.1 * torch.randn(k, b, OBS, generator=gen)
+    return Batch(obs, 0.05 * torch.rand(k, b, ACT, generator=gen),
+                 -torch.rand(k, b, generator=gen),
+                 obs + 0.01 * torch.randn(k, b, OBS, generator=gen),
+                 (torch.rand(k, b, generator=gen) < 0.05).float())
+
+
+def bmm_rate(k: int, batch: int, dtype: torch.dtype, width: int = 256) -> float:
+    """GFLOP/s of (k, batch, width) × (k, width, width) products (the update's shape)."""
+    x = torch.randn(k, batch, width).to(dtype)
+    w = torch.randn(k, width, width).to(dtype)
+    s = profiling.median_chunks(lambda: torch.bmm(x, w), max(10, 200 // k), 5)
+    return 2 * k * batch * width * width / s / 1e9
+
+
+def bandwidth() -> float:
+    """GB/s of an in-place ``lerp_`` over 64 MB float32 tensors (reads 2, writes 1)."""
+    a, b = torch.randn(16 * 2**20), torch.randn(16 * 2**20)
+    s = profiling.median_chunks(lambda: a.lerp_(b, 0.5), 5, 5)
+    return 3 * a.numel() * 4 / s / 1e9
+
+
+def measure(spec: dict[str, Any]) -> dict[str, Any]:
+    torch.set_num_threads(spec["threads"])
+    k, algo = spec["K"], spec["algo"]
+    cfg = compose_config(_overrides(spec))
+    a = cfg.algo
+    cfgs = [dataclasses.replace(cfg, seed=s) for s in range(k)]
+    rec: dict[str, Any] = {**spec, "torch": torch.__version__, "threads": spec["threads"]}
+
+    # -- the update alone
+    learner = PopulationLearner(cfgs, OBS, ACT, cfg.env.action_bound, torch.device("cpu"),
+                                spec["impl"])
+    batch = _batch(k, a.batch_size, torch.Generator().manual_seed(0))
+    step = 0  # Eg-ac's guided phase: the actor loss through the blend
     t0 = time.perf_counter()
-    for _ in range(updates):
-        update(batch, 10**6)
-    return (time.perf_counter() - t0) / updates * 1e3
+    learner.update(batch, step)
+    rec["first_update_s"] = time.perf_counter() - t0
+    rec["update_ms_per_member"] = 1e3 * profiling.median_chunks(
+        lambda: learner.update(batch, step), spec["updates"], 5) / k
+
+    # -- its floor, from rates measured here
+    critic = critic_layers(OBS, ACT, a.critic_state_hidden, a.critic_action_hidden,
+                           a.critic_joint_hidden)
+    flops = gemm_flops(update_gemms(algo, OBS, ACT, a.actor_hidden, critic, a.batch_size))
+    dtype = torch.bfloat16 if spec.get("precision") == "bf16" else torch.float32
+    rate = bmm_rate(k, a.batch_size, dtype)
+    gbps = bandwidth()
+    n_params = sum(p[0].numel() for net in ("actor", "critic") for p in learner.params[net])
+    rec.update(update_gflop=flops / 1e9, bmm_gflops=rate, bandwidth_gbps=gbps,
+               params_per_member=n_params,
+               product_floor_ms=1e3 * flops / (rate * 1e9),
+               optimiser_floor_ms=1e3 * ADAM_POLYAK_BYTES * n_params / (gbps * 1e9))
+    rec["floor_ms_per_member"] = rec["product_floor_ms"] + rec["optimiser_floor_ms"]
+    rec["x_floor"] = rec["update_ms_per_member"] / rec["floor_ms_per_member"]
+
+    # -- the whole loop in steady state
+    warm, timed = spec["loop_warmup"], spec["loop_steps"]
+    loop = [dataclasses.replace(c, train=dataclasses.replace(
+        c.train, total_steps=a.learning_starts + warm + timed, log_interval=10**9))
+        for c in cfgs]
+    with tempfile.TemporaryDirectory() as d:
+        trainer = PopulationTrainer(loop, [Path(d, str(i)) for i in range(k)], spec["impl"])
+        timers = {name: profiling.Timer(obj, attr) for name, obj, attr in (
+            ("act", trainer.learner, "act"), ("update", trainer.learner, "update"),
+            ("sample", trainer.buffer, "sample"), ("buffer_add", trainer.buffer, "add"))}
+        step_timer = profiling.Timer(trainer.env, "step")
+        trainer.train()
+        n = k * cfg.env.num_envs
+        first = (a.learning_starts + warm) // cfg.env.num_envs
+        ss = profiling.steady_state(timers, step_timer, n, first, 5)
+    rec["member_steps_per_s"] = ss["steps_per_s"]
+    rec.update({f"loop_{key}": v for key, v in ss.items() if key.endswith("_ms")})
+    return rec
+
+
+HEAD = (("algo", "algo", "s"), ("K", "K", "d"), ("impl", "impl", "s"),
+        ("precision", "prec", "s"), ("compile", "compiled", "s"),
+        ("member_steps_per_s", "member-steps/s", ".1f"),
+        ("update_ms_per_member", "update ms/member", ".2f"),
+        ("floor_ms_per_member", "floor ms/member", ".2f"), ("x_floor", "× floor", ".2f"),
+        ("product_floor_ms", "products", ".2f"), ("optimiser_floor_ms", "optimiser", ".2f"),
+        ("bmm_gflops", "bmm GFLOP/s", ".0f"), ("loop_act_ms", "act ms/member-step", ".3f"))
+
+
+def table(records: list[dict[str, Any]]) -> str:
+    lines = ["| " + " | ".join(h for _, h, _ in HEAD) + " |",
+             "|" + "---|" * len(HEAD)]
+    for r in records:
+        if "error" in r:
+            lines.append(f"| {r['algo']} | {r['K']} | error: {r['error']} |")
+            continue
+        cells = [format(r[key], f) if isinstance(r.get(key), int | float) and f != "s"
+                 else str(r.get(key)) for key, _, f in HEAD]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--ks", type=int, nargs="+", default=[1, 4, 16])
-    p.add_argument("--updates", type=int, default=20)
+    p.add_argument("--algos", default="ddpg,egac")
+    p.add_argument("--ks", type=int, nargs="+", default=[1, 4, 16, 64])
+    p.add_argument("--impls", default="bmm")
+    p.add_argument("--precisions", default="fp32")
     p.add_argument("--compile", action="store_true", help="torch.compile the updates")
-    p.add_argument("--json", action="store_true", help="print the rows as JSON")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--updates", type=int, default=10, help="updates per timed chunk")
+    p.add_argument("--loop-warmup", type=int, default=50)
+    p.add_argument("--loop-steps", type=int, default=100)
+    p.add_argument("--timeout", type=float, default=1800)
+    p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
-    torch.set_num_threads(1)
-    cfg = compose_config(["+algo=ddpg", "device=cpu", f"algo.compile={args.compile}"])
-    gen = torch.Generator().manual_seed(0)
-    solo = DDPG(9, 3, 0.05, cfg.algo, "cpu", 0)
-    rows = [{"impl": "solo", "K": 1, "ms_per_member":
-             _ms_per_update(solo.update, _batch(None, cfg.algo.batch_size, gen), args.updates)}]
-    for k in args.ks:
-        cfgs = [dataclasses.replace(cfg, seed=s) for s in range(k)]
-        batch = _batch(k, cfg.algo.batch_size, gen)
-        for impl in IMPLS:
-            pop = PopulationLearner(cfgs, 9, 3, 0.05, torch.device("cpu"), impl)
-            ms = _ms_per_update(pop.update, batch, args.updates)
-            rows.append({"impl": impl, "K": k, "ms_per_member": ms / k})
-    for r in rows:
-        r.update(compiled=args.compile, threads=1, torch=torch.__version__)
-    if args.json:
-        print(json.dumps(rows, indent=1))
+    if args.worker is not None:
+        spec = json.loads(args.worker)
+        profiling.print_record(profiling.run_here(measure, spec, dict(spec)))
         return
-    print(f"{'impl':>6} {'K':>4} {'ms/member':>10}  (DDPG, paper sizes, batch 100, 1 thread, "
-          f"compile={args.compile})")
-    for r in rows:
-        print(f"{r['impl']:>6} {r['K']:>4} {r['ms_per_member']:>10.2f}")
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
+    meta = {"command": "python benchmarks/bench_population.py " + " ".join(sys.argv[1:]),
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit,
+            "machine": f"{platform.processor() or platform.machine()}, "
+                       f"{len(__import__('os').sched_getaffinity(0))} cores",
+            "torch": torch.__version__}
+    records = []
+    for algo in args.algos.split(","):
+        for precision in args.precisions.split(","):
+            for impl in args.impls.split(","):
+                for k in args.ks:
+                    spec = {"algo": algo, "K": k, "impl": impl, "precision": precision,
+                            "compile": args.compile, "threads": args.threads,
+                            "updates": args.updates, "loop_warmup": args.loop_warmup,
+                            "loop_steps": args.loop_steps}
+                    rec = profiling.run_isolated(__file__, spec, args.timeout, dict(spec))
+                    records.append(rec)
+                    print(table([rec]).splitlines()[-1], flush=True)
+    print(table(records))
+    if args.json:
+        args.json.write_text(json.dumps({"meta": meta, "records": records}, indent=1))
+    med = [r["x_floor"] for r in records if "x_floor" in r and r["K"] == 16]
+    if med:
+        print(f"× floor at K = 16: median {statistics.median(med):.2f}")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,158 @@
+"""One sweep, two launchers (issue 12): wall time through ``hydra/launcher=local`` (joblib,
+one job per core) and through ``hydra/launcher=population``, same machine, same session,
+and whether the two sweeps learn the same thing.
+
+The sweep is ``--runs`` Eg-ac runs at the paper's settings (seeds 0 .. R−1, N =
+``--steps``), each ending with its final evaluation (``train.final_eval_episodes``), as a
+real ``python -m egac.train -m`` multirun per launcher. Printed and written (``--json``):
+
+- wall time of each sweep, the speed-up, and the sweep's own floor: every member update's
+  matrix products at the batched product rate plus its optimiser traffic at the memory
+  bandwidth, both measured in this process (``bench_population.py``'s definitions), spread
+  over the cores;
+- agreement, per run of each sweep: the steps until a group of 4 episodes first averages
+  a return ≥ ``--threshold`` (RESULTS.md's "learned") and the mean return of the final 10%
+  of the budget; population / solo as a ratio of IQMs with a 95% stratified-bootstrap
+  interval (egac.analysis), which should contain 1.
+
+    python benchmarks/bench_sweep.py [--runs 16] [--steps 20000] [--launchers local,population]
+        [--out runs/bench_sweep] [--json benchmarks/results_sweep_cpu.json] [--extra "..."]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_population import ADAM_POLYAK_BYTES, bandwidth, bmm_rate
+
+from egac import analysis
+from egac.compose import compose_config
+from egac.flops import critic_layers, gemm_flops, update_gemms
+
+ROOT = Path(__file__).resolve().parents[1]
+THRESHOLD = -8.49
+"""RESULTS.md's "learned": random −76.7 + 0.9 × (encourager −0.915 − random)."""
+
+
+def cores() -> int:
+    return len(os.sched_getaffinity(0))
+
+
+def sweep_command(launcher: str, runs: int, steps: int, out: Path, extra: list[str]
+                  ) -> list[str]:
+    cmd = [sys.executable, "-m", "egac.train", "-m", "+algo=egac", f"seed=range({runs})",
+           f"train.total_steps={steps}", "train.progress_bar=false", *extra,
+           f"hydra.sweep.dir={out}"]
+    if launcher == "local":
+        return [*cmd, "hydra/launcher=local", f"hydra.launcher.n_jobs={min(cores(), runs)}"]
+    return [*cmd, "hydra/launcher=population", f"hydra.launcher.threads={cores()}"]
+
+
+def floor_s(runs: int, steps: int, extra: list[str]) -> dict[str, float]:
+    """The sweep's floor (module doc), from rates measured now on all cores."""
+    cfg = compose_config(["+algo=egac", f"train.total_steps={steps}", *extra])
+    a = cfg.algo
+    critic = critic_layers(9, 3, a.critic_state_hidden, a.critic_action_hidden,
+                           a.critic_joint_hidden)
+    flops = gemm_flops(update_gemms("egac", 9, 3, a.actor_hidden, critic, a.batch_size))
+    updates = (steps - a.learning_starts + 1) * cfg.train.updates_per_step
+    dims = [[9, *a.actor_hidden, 3], [9, *a.critic_state_hidden],
+            [3, *a.critic_action_hidden],
+            [a.critic_state_hidden[-1] + a.critic_action_hidden[-1], *a.critic_joint_hidden, 1]]
+    params = sum(i * o + o for d in dims for i, o in itertools.pairwise(d))
+    torch.set_num_threads(cores())
+    dtype = torch.bfloat16 if "algo.precision=bf16" in extra else torch.float32
+    rate, gbps = bmm_rate(min(runs, 64), a.batch_size, dtype), bandwidth()
+    per_update = flops / (rate * 1e9) + ADAM_POLYAK_BYTES * params / (gbps * 1e9)
+    return {"floor_s": runs * updates * per_update, "bmm_gflops_all_cores": rate,
+            "bandwidth_gbps_all_cores": gbps, "updates_per_run": updates}
+
+
+def agreement(dirs: dict[str, Path], threshold: float) -> dict[str, Any]:
+    tables = []
+    for launcher, d in dirs.items():
+        data = analysis.load(d)
+        t = analysis.steps_to_threshold(data, threshold).merge(
+            analysis.final_returns(data)[["run", "final_return"]], on="run")
+        tables.append(t.assign(algo=launcher))
+    per_run = pd.concat(tables, ignore_index=True)
+    if set(dirs) != {"local", "population"}:
+        return {"per_run": per_run.to_dict("records")}
+    out = {"per_run": per_run.to_dict("records")}
+    for value in ("steps", "final_return"):
+        out[value] = analysis.ratio(per_run, "population", "local", value)
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--runs", type=int, default=16)
+    p.add_argument("--steps", type=int, default=20_000)
+    p.add_argument("--launchers", default="local,population")
+    p.add_argument("--out", type=Path, default=Path("runs/bench_sweep"))
+    p.add_argument("--extra", type=shlex.split, default=["env.compile=true"],
+                   help="overrides for every run (default: the studies' env.compile=true)")
+    p.add_argument("--threshold", type=float, default=THRESHOLD)
+    p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--analyse-only", action="store_true",
+                   help="skip training; read the sweeps already in --out")
+    args = p.parse_args()
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True, cwd=ROOT).stdout.strip()
+    record: dict[str, Any] = {
+        "command": "python benchmarks/bench_sweep.py " + shlex.join(sys.argv[1:]),
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit,
+        "machine": f"{platform.processor() or platform.machine()}, {cores()} cores",
+        "torch": torch.__version__, "runs": args.runs, "steps": args.steps,
+        "extra": args.extra, "wall_s": {}}
+    dirs = {}
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
+    for launcher in args.launchers.split(","):
+        out = (args.out if args.out.is_absolute() else ROOT / args.out) / launcher
+        dirs[launcher] = out
+        if args.analyse_only:
+            continue
+        cmd = sweep_command(launcher, args.runs, args.steps, out, args.extra)
+        print("$", shlex.join(cmd), flush=True)
+        t0 = time.perf_counter()
+        rc = subprocess.run(cmd, env=env, cwd=ROOT).returncode
+        record["wall_s"][launcher] = time.perf_counter() - t0
+        print(f"{launcher}: exit {rc}, {record['wall_s'][launcher]:.0f} s", flush=True)
+        if rc != 0:
+            raise SystemExit(f"{launcher} sweep failed (exit {rc})")
+    record.update(floor_s(args.runs, args.steps, args.extra))
+    record["agreement"] = agreement(dirs, args.threshold)
+    w = record["wall_s"]
+    print(f"\nsweep: {args.runs} Eg-ac runs × N = {args.steps}, {cores()} cores")
+    for launcher, s in w.items():
+        print(f"  {launcher:<11} {s:8.0f} s  ({s / record['floor_s']:.1f}× the floor)")
+    print(f"  floor       {record['floor_s']:8.0f} s")
+    if {"local", "population"} <= set(w):
+        record["speedup"] = w["local"] / w["population"]
+        print(f"  population is {record['speedup']:.2f}× faster than joblib")
+    for value in ("steps", "final_return"):
+        r = record["agreement"].get(value)
+        if r:
+            print(f"  {value}: population / solo = {r['ratio']:.3f} "
+                  f"[{r['ci_low']:.3f}, {r['ci_high']:.3f}] (95% bootstrap)")
+    if args.json:
+        args.json.write_text(json.dumps(record, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
