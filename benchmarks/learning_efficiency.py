@@ -3,7 +3,8 @@
 Trains every algorithm over ``--seeds`` seeds at the paper's settings (N = ``--steps``
 = 20 000 steps, setting 3) and the Eg-ac ablations over θᴱ, the η cap and the cutoff step
 over ``--ablation-seeds`` seeds, all as real Hydra multiruns through the joblib launcher
-(``python -m egac.train -m ... hydra/launcher=local``), evaluates every final checkpoint on
+(``python -m egac.train -m ... hydra/launcher=local``) or, with ``--launcher population``,
+the population launcher (``hydra/launcher=population``), evaluates every final checkpoint on
 Exp. 1 and Exp. 2 (``python -m egac.evaluate``), and writes the comparison with the paper
 (DESIGN.md §6) into a section of ``--results`` (default ``benchmarks/RESULTS.md``) between
 ``<!-- learning-efficiency:begin -->`` and ``<!-- learning-efficiency:end -->``, and the
@@ -331,11 +332,13 @@ def product_blocks(variants: list[Variant], start: int = 0) -> list[list[Variant
 
 
 def multirun_commands(sweep: Sweep, pending: Mapping[Variant, list[int]], fixed: Sequence[str],
-                      sweep_dir: Path, n_jobs: int, exclude_defaults: Sequence[str]
-                      ) -> list[list[str]]:
+                      sweep_dir: Path, n_jobs: int, exclude_defaults: Sequence[str],
+                      launcher: str = "local") -> list[list[str]]:
     """``python -m egac.train -m`` command lines covering the pending (variant, seed) jobs:
     variants with the same pending seeds share a multirun where their values form a
-    product (on a fresh start: one multirun per sweep)."""
+    product (on a fresh start: one multirun per sweep). ``launcher``: ``local`` (joblib,
+    ``n_jobs`` processes) or ``population`` (the jobs of a multirun that can share one
+    computation train as one population on ``n_jobs`` threads)."""
     # Run directories are named from the swept overrides alone (+algo=sac,seed=3).
     exclude = list(dict.fromkeys([*exclude_defaults, *(_key_name(o) for o in
                                                        [*sweep.base, *fixed])]))
@@ -351,9 +354,11 @@ def multirun_commands(sweep: Sweep, pending: Mapping[Variant, list[int]], fixed:
             cmds.append([
                 sys.executable, "-m", "egac.train", "-m", *sweep.base, *swept,
                 "seed=" + ",".join(map(str, seeds)), *fixed,
-                # No more loky workers than jobs: each one imports torch first.
-                "hydra/launcher=local",
-                f"hydra.launcher.n_jobs={min(n_jobs, len(block) * len(seeds))}",
+                *(["hydra/launcher=population", f"hydra.launcher.threads={n_jobs}"]
+                  if launcher == "population" else
+                  # No more loky workers than jobs: each one imports torch first.
+                  ["hydra/launcher=local",
+                   f"hydra.launcher.n_jobs={min(n_jobs, len(block) * len(seeds))}"]),
                 f"hydra.sweep.dir={_quote(str(sweep_dir))}",
                 f"hydra.job.config.override_dirname.exclude_keys=[{','.join(exclude)}]",
             ])
@@ -400,7 +405,7 @@ def train(sweeps: list[Sweep], args: argparse.Namespace, exclude_defaults: Seque
         print(f"[{sweep.name}] {total - n_pending} of {total} runs finished or shared with "
               f"the comparison; {n_pending} to train", flush=True)
         for cmd in multirun_commands(sweep, pending, fixed, sweep_dir, args.n_jobs,
-                                     exclude_defaults):
+                                     exclude_defaults, args.launcher):
             if args.dry_run:
                 print(f"[{sweep.name}] would run: {shlex.join(cmd)}", flush=True)
             elif not run_command(cmd, sweep.name):
@@ -765,8 +770,10 @@ def _header(meta: Mapping[str, Any], thr: Mapping[str, Any], budget: str) -> lis
         ["machine", meta["machine"]],
         ["code", f"egac {meta['code']}"],
         ["date", meta["date"]],
-        ["budget", f"N = {meta['steps']:,} steps per run; {budget}; {meta['n_jobs']} jobs "
-                   "at a time (Hydra joblib launcher)"],
+        ["budget", f"N = {meta['steps']:,} steps per run; {budget}; " + (
+            f"populations on {meta['n_jobs']} threads (hydra/launcher=population)"
+            if meta.get("launcher") == "population" else
+            f"{meta['n_jobs']} jobs at a time (Hydra joblib launcher)")],
         ["overrides", "`" + " ".join(meta["extra_overrides"]) + "`"
          if meta["extra_overrides"] else "none (the paper's settings)"],
         ["evaluation", "`python -m egac.evaluate` on every final checkpoint, Exp. 1 and "
@@ -910,6 +917,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--ablation-seeds", type=int, default=5, help="seeds per ablation value")
     p.add_argument("--n-jobs", type=int, default=None,
                    help="parallel jobs (default: the usable cores)")
+    p.add_argument("--launcher", choices=("local", "population"), default="local",
+                   help="hydra/launcher for the training sweeps: local (joblib, one job per "
+                        "core) or population (one process, members stacked)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT,
                    help="where the sweeps and evaluations live (default: %(default)s)")
     p.add_argument("--threshold", type=float, default=None,
@@ -1035,7 +1045,8 @@ def analyse(sweeps: list[Sweep], args: argparse.Namespace, thr: Mapping[str, Any
         "date": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "steps": args.steps, "seeds": args.seeds, "algos": args.algos,
         "ablations": args.ablations, "ablation_seeds": args.ablation_seeds,
-        "n_jobs": args.n_jobs, "extra_overrides": args.extra_overrides,
+        "n_jobs": args.n_jobs, "launcher": args.launcher,
+        "extra_overrides": args.extra_overrides,
         "eval_overrides": args.eval_overrides, "bootstrap_reps": args.bootstrap_reps,
         "out": provenance.relative_path(args.out),
     }
