@@ -240,6 +240,19 @@ def float_tensors(tree: Any, prefix: str = "") -> list[tuple[str, Tensor]]:
     return []
 
 
+def diverged_sim_message(cfg: Config) -> str:
+    """What to say when the simulation's joint state went non-finite: the settings that
+    make the integration unstable, and how to fix them (the defaults are stable: 10⁸
+    random env-steps without a non-finite value, benchmarks/RESULTS.md)."""
+    e = cfg.env
+    h = e.control_dt / e.substeps
+    return (f"the simulation diverged (non-finite joint state): env.servo.omega={e.servo.omega:g}, "
+            f"env.servo.zeta={e.servo.zeta:g}, env.control_dt={e.control_dt:g}, "
+            f"env.substeps={e.substeps} (h = {h:.4g} s), env.integrator={e.integrator} "
+            "are unstable together; use more env.substeps, env.integrator=rk4, or a damping "
+            "ratio near 1 (defaults: omega=30, zeta=1, substeps=10)")
+
+
 class Trainer:
     """Builds env, buffer, learner and logger for a validated config and runs the loop.
 
@@ -388,7 +401,13 @@ class Trainer:
         raise NonFiniteError(f"{what} at step {self.global_step}: stopping the run; {where}")
 
     def _check_finite(self) -> dict[str, float]:
-        """Mean update metrics since the last log (one sync); stop on NaN/inf anywhere."""
+        """Mean update metrics since the last log (one sync); stop on NaN/inf anywhere.
+
+        The simulation is checked first: a diverging integration (an unstable servo or
+        time step) makes the observations, then the losses, non-finite, and the message
+        must blame the env settings, not the critic."""
+        if not bool(torch.isfinite(self.env.q).all() & torch.isfinite(self.env.qd).all()):
+            self._stop(diverged_sim_message(self.cfg))
         means: dict[str, float] = {}
         if self._acc:
             values = (torch.stack(list(self._acc.values())) / self._acc_count).tolist()

@@ -375,3 +375,41 @@ def test_the_experiment_paths_lie_in_the_workspace(target: str) -> None:
 def test_impossible_values_fail_naming_the_key(overrides: list[str], message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         validate(make(*overrides))
+
+
+@pytest.mark.parametrize(("overrides", "fix"), [
+    (["env.substeps=1"], "use env.substeps >= 2"),           # h = 50 ms: ωh = 1.5
+    (["env.servo.omega=400"], "use env.substeps >= 25"),     # stiff servo at h = 5 ms
+    (["env.servo.omega=200", "env.control_dt=0.1"], "use env.substeps >= "),
+])
+def test_an_unstable_servo_integration_is_refused_with_the_substeps_that_fix_it(
+        overrides: list[str], fix: str) -> None:
+    with pytest.raises(ConfigError, match=r"^env\.substeps: the servo's integration diverges") as e:
+        compose_config(["+algo=ddpg", *overrides])
+    assert fix in str(e.value)
+    n = int(str(e.value).rsplit(">= ", 1)[1])
+    # The suggested sub-steps pass, one fewer does not.
+    compose_config(["+algo=ddpg", *overrides, f"env.substeps={n}"])
+    with pytest.raises(ConfigError):
+        compose_config(["+algo=ddpg", *overrides, f"env.substeps={n - 1}"])
+
+
+def test_servo_step_radius_matches_the_eigenvalues_of_the_step_matrix() -> None:
+    from egac.sim.config import servo_step_radius
+
+    for omega, zeta, h, integ in [(30, 1, 0.005, "semi_implicit_euler"), (30, 0.3, 0.05, "rk4"),
+                                  (60, 2.0, 0.01, "semi_implicit_euler"), (30, 1, 0.1, "rk4")]:
+        a = torch.tensor([[0.0, 1.0], [-omega**2, -2 * zeta * omega]], dtype=torch.float64)
+        if integ == "rk4":
+            ha = h * a
+            m = torch.eye(2, dtype=torch.float64)
+            term = torch.eye(2, dtype=torch.float64)
+            for k in range(1, 5):
+                term = term @ ha / k
+                m = m + term
+        else:  # q̇ ← q̇ + h q̈(q, q̇), then q ← q + h q̇
+            m = torch.tensor([[1 - h * h * omega**2, h * (1 - 2 * zeta * omega * h)],
+                              [-h * omega**2, 1 - 2 * zeta * omega * h]], dtype=torch.float64)
+        expected = torch.linalg.eigvals(m).abs().max().item()
+        # rel 1e-6: at ζ = 1 the two eigenvalues coincide and eigvals resolves them to ~√ε.
+        assert servo_step_radius(omega, zeta, h, integ) == pytest.approx(expected, rel=1e-6)

@@ -584,3 +584,25 @@ def test_a_failed_compile_is_reported_and_the_run_goes_on(
         result = trainer.train()
     assert result.updates > 0 and "no compiler here" in caplog.text
     assert re.search(r"the update runs uncompiled \(\d+\.\d s\)", caplog.text)
+
+
+def test_a_diverging_simulation_stops_the_run_blaming_the_env_settings(tmp_path: Path) -> None:
+    # Settings that pass validation can still diverge (the servo check is necessary, not
+    # sufficient): a blown-up joint state must be named as such, not as a critic loss.
+    cfg = compose_config(["+algo=ddpg", *TINY])
+    trainer = Trainer(cfg, tmp_path)
+    step = trainer.env.step
+
+    def blowing_up(action):  # type: ignore[no-untyped-def]
+        out = step(action)
+        if trainer.global_step >= 120:
+            trainer.env.qd.fill_(float("inf"))
+        return out
+
+    trainer.env.step = blowing_up
+    with pytest.raises(NonFiniteError) as e:
+        trainer.train()
+    msg = str(e.value)
+    assert msg.startswith("the simulation diverged (non-finite joint state): "
+                          "env.servo.omega=30, env.servo.zeta=1")
+    assert "env.substeps=10 (h = 0.005 s)" in msg and "at step 150" in msg

@@ -224,3 +224,43 @@ class EnvConfig:
               f"succeed), got {self.success_threshold}")
         self.dynamics.validate(f"{prefix}.dynamics")
         self.servo.validate(f"{prefix}.servo")
+        rho = servo_step_radius(self.servo.omega, self.servo.zeta, self.control_dt / self.substeps,
+                                self.integrator)
+        if rho >= 1.0:
+            fix = next((n for n in range(self.substeps + 1, 10_001) if servo_step_radius(
+                self.servo.omega, self.servo.zeta, self.control_dt / n, self.integrator) < 1.0),
+                None)
+            raise ConfigError(
+                f"{prefix}.substeps: the servo's integration diverges with "
+                f"{prefix}.servo.omega={self.servo.omega:g}, zeta={self.servo.zeta:g} at "
+                f"h = control_dt / substeps = {self.control_dt / self.substeps:.4g} s "
+                f"({self.integrator}: growth factor {rho:.3g} per sub-step >= 1); "
+                + (f"use {prefix}.substeps >= {fix}" if fix else
+                   f"lower {prefix}.servo.omega or {prefix}.control_dt"))
+
+
+def servo_step_radius(omega: float, zeta: float, h: float, integrator: str) -> float:
+    """Spectral radius of one integration sub-step of the linear servo loop
+    q̈ = −ω² q − 2ζω q̇ (Kp = ω², Kd = 2ζω, without torque limits or the arm's coupling).
+
+    Below 1 is necessary for the simulation to stay finite: at or above it the joint state
+    grows every sub-step. Semi-implicit Euler updates q̇ first, then q with the new q̇;
+    RK4 is the classical fourth-order step of the same linear system.
+    """
+    a, b = -omega * omega, -2.0 * zeta * omega  # the system matrix [[0, 1], [a, b]]
+    if integrator == "rk4":
+        # I + hA + (hA)²/2 + (hA)³/6 + (hA)⁴/24, as a 2 × 2 matrix product chain.
+        m = [[1.0, 0.0], [0.0, 1.0]]
+        term = [[1.0, 0.0], [0.0, 1.0]]
+        for k in range(1, 5):
+            # term ← term · hA / k, with A = [[0, 1], [a, b]]
+            term = [[t1 * a * h / k, (t0 + t1 * b) * h / k] for t0, t1 in term]
+            m = [[m[i][j] + term[i][j] for j in range(2)] for i in range(2)]
+    else:
+        m = [[1.0 + h * h * a, h * (1.0 + h * b)], [h * a, 1.0 + h * b]]
+    tr, det = m[0][0] + m[1][1], m[0][0] * m[1][1] - m[0][1] * m[1][0]
+    disc = tr * tr / 4.0 - det
+    if disc >= 0:
+        root = math.sqrt(disc)
+        return max(abs(tr / 2.0 + root), abs(tr / 2.0 - root))
+    return math.sqrt(det)  # complex pair: |λ|² = det
