@@ -240,6 +240,66 @@ def float_tensors(tree: Any, prefix: str = "") -> list[tuple[str, Tensor]]:
     return []
 
 
+EVAL_COLUMNS = (("success", "success_rate", "success"),
+                ("error", "final_error", "final error [m]"),
+                ("length", "ep_len", "episode length"),
+                ("return", "ep_rew_mean", "return"))
+"""(summary key, TensorBoard / CSV name, table heading) of each final-eval measure."""
+
+
+def final_evaluation(cfg: Config, learner: Learner, global_step: int, run_dir: Path,
+                     logger: Logger, device: torch.device) -> dict[str, dict[str, float]]:
+    """The trained policy alone (no exploration, no guide) beside random actions and the
+    encourager on ``train.final_eval_episodes`` held-out episodes: a table in the log,
+    ``final_eval.csv`` in ``run_dir`` and ``eval/*`` scalars (``eval/success_rate`` ...
+    for the policy, ``eval/random/*`` and ``eval/encourager/*`` for the baselines).
+
+    The training curve alone misleads: early on Eg-ac's guide does most of the work, so
+    its training success falls when the actor takes over, whatever the actor learned.
+    The solo trainer and the population trainer (each member) both end with it.
+    """
+    n = cfg.train.final_eval_episodes
+    t0 = time.perf_counter()
+    results = compare_with_baselines(cfg, learner, global_step, n, device)
+    rows = [{"policy": name, "step": global_step, "episodes": n,
+             **{col: summary[key] for key, col, _ in EVAL_COLUMNS}}
+            for name, summary in results.items()]
+    pd.DataFrame(rows).to_csv(Path(run_dir) / "final_eval.csv", index=False)
+    scalars = {}
+    for name, summary in results.items():
+        prefix = "eval/" if name == "policy" else f"eval/{name}/"
+        scalars.update({prefix + col: summary[key] for key, col, _ in EVAL_COLUMNS})
+    logger.log_scalars(global_step, scalars)
+    heads = [head for _, _, head in EVAL_COLUMNS]
+    lines = [f"{'':<12}" + "".join(f"{h:>17}" for h in heads)]
+    lines += [f"{name:<12}" + "".join(f"{summary[key]:>17.3f}"
+                                      for key, _, _ in EVAL_COLUMNS)
+              for name, summary in results.items()]
+    log.info("final evaluation at step %d: %d held-out episodes (env seed %d) each, "
+             "the policy without exploration or guide (%.1f s)\n%s", global_step,
+             n, EVAL_SEED, time.perf_counter() - t0, "\n".join(lines))
+    return results
+
+
+def stop_message(what: str, global_step: int, last_checkpoint: Path | None) -> str:
+    """What a run that went non-finite says: ``what`` at which step, and which of its
+    checkpoints is the last good one (the check runs before every checkpoint)."""
+    where = (f"the last good checkpoint is {last_checkpoint}" if last_checkpoint
+             else "no checkpoint was written before it")
+    return f"{what} at step {global_step}: stopping the run; {where}"
+
+
+def refuse_used_run_dir(run_dir: Path) -> None:
+    """Raise ``FileExistsError`` if ``run_dir`` holds another run's results."""
+    ckpts = run_dir / CHECKPOINT_DIR
+    if any(ckpts.glob("step_*.pt")) or (run_dir / "episodes.csv").exists():
+        raise FileExistsError(
+            f"{run_dir} already holds another run's results (episodes.csv or "
+            f"{CHECKPOINT_DIR}/); choose a new hydra.run.dir, or continue that run with "
+            f"resume={run_dir}"
+        )
+
+
 class Trainer:
     """Builds env, buffer, learner and logger for a validated config and runs the loop.
 
@@ -260,7 +320,7 @@ class Trainer:
         in_place = (ckpt is not None
                     and Path(ckpt["path"]).resolve().parent.parent == self.run_dir.resolve())
         if not in_place:
-            self._refuse_used_run_dir()
+            refuse_used_run_dir(self.run_dir)
         self.device = resolve_device(cfg.device)
         # Before any work: a run that cannot save must not train first and fail at step one
         # checkpoint_interval with an episodes.csv already written.
@@ -288,15 +348,6 @@ class Trainer:
                              resume_step=self.global_step if in_place else None)
         if ckpt is not None:
             self.logger.load_state_dict(ckpt["state"]["logger"])
-
-    def _refuse_used_run_dir(self) -> None:
-        ckpts = self.run_dir / CHECKPOINT_DIR
-        if any(ckpts.glob("step_*.pt")) or (self.run_dir / "episodes.csv").exists():
-            raise FileExistsError(
-                f"{self.run_dir} already holds another run's results (episodes.csv or "
-                f"{CHECKPOINT_DIR}/); choose a new hydra.run.dir, or continue that run with "
-                f"resume={self.run_dir}"
-            )
 
     # ------------------------------------------------------------------ checkpoints
     def meta(self) -> dict[str, Any]:
@@ -383,9 +434,7 @@ class Trainer:
 
     # ------------------------------------------------------------------ health and logs
     def _stop(self, what: str) -> None:
-        where = (f"the last good checkpoint is {self.last_checkpoint}" if self.last_checkpoint
-                 else "no checkpoint was written before it")
-        raise NonFiniteError(f"{what} at step {self.global_step}: stopping the run; {where}")
+        raise NonFiniteError(stop_message(what, self.global_step, self.last_checkpoint))
 
     def _check_finite(self) -> dict[str, float]:
         """Mean update metrics since the last log (one sync); stop on NaN/inf anywhere."""
@@ -447,43 +496,10 @@ class Trainer:
         return metrics
 
     # ------------------------------------------------------------------ final evaluation
-    EVAL_COLUMNS = (("success", "success_rate", "success"),
-                    ("error", "final_error", "final error [m]"),
-                    ("length", "ep_len", "episode length"),
-                    ("return", "ep_rew_mean", "return"))
-    """(summary key, TensorBoard / CSV name, table heading) of each final-eval measure."""
-
     def final_evaluation(self) -> dict[str, dict[str, float]]:
-        """The trained policy alone (no exploration, no guide) beside random actions and the
-        encourager on ``train.final_eval_episodes`` held-out episodes: a table in the log,
-        ``final_eval.csv`` in the run dir and ``eval/*`` scalars (``eval/success_rate`` ...
-        for the policy, ``eval/random/*`` and ``eval/encourager/*`` for the baselines).
-
-        The training curve alone misleads: early on Eg-ac's guide does most of the work, so
-        its training success falls when the actor takes over, whatever the actor learned.
-        """
-        n = self.cfg.train.final_eval_episodes
-        t0 = time.perf_counter()
-        results = compare_with_baselines(self.cfg, self.learner, self.global_step, n,
-                                         self.device)
-        rows = [{"policy": name, "step": self.global_step, "episodes": n,
-                 **{col: summary[key] for key, col, _ in self.EVAL_COLUMNS}}
-                for name, summary in results.items()]
-        pd.DataFrame(rows).to_csv(self.run_dir / "final_eval.csv", index=False)
-        scalars = {}
-        for name, summary in results.items():
-            prefix = "eval/" if name == "policy" else f"eval/{name}/"
-            scalars.update({prefix + col: summary[key] for key, col, _ in self.EVAL_COLUMNS})
-        self.logger.log_scalars(self.global_step, scalars)
-        heads = [head for _, _, head in self.EVAL_COLUMNS]
-        lines = [f"{'':<12}" + "".join(f"{h:>17}" for h in heads)]
-        lines += [f"{name:<12}" + "".join(f"{summary[key]:>17.3f}"
-                                          for key, _, _ in self.EVAL_COLUMNS)
-                  for name, summary in results.items()]
-        log.info("final evaluation at step %d: %d held-out episodes (env seed %d) each, "
-                 "the policy without exploration or guide (%.1f s)\n%s", self.global_step,
-                 n, EVAL_SEED, time.perf_counter() - t0, "\n".join(lines))
-        return results
+        """:func:`final_evaluation` of this run's trained learner."""
+        return final_evaluation(self.cfg, self.learner, self.global_step, self.run_dir,
+                                self.logger, self.device)
 
     # ------------------------------------------------------------------ the loop
     def train(self) -> TrainResult:
