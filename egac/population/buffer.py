@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from egac.buffer import FIELDS, Batch
+from egac.generators import load_generator_state
 
 
 class StackedReplayBuffer:
@@ -74,17 +75,45 @@ class StackedReplayBuffer:
         self.pos = (self.pos + n) % self.capacity
         self.size = min(self.size + n, self.capacity)
 
-    def sample(self, batch_size: int) -> Batch:
+    def sample(self, batch_size: int, active: Sequence[bool] | None = None) -> Batch:
         """Each member's ``batch_size`` transitions, uniformly with replacement from its own
-        rows; every field gets a leading member axis (``obs`` ``(K, B, obs_dim)``, ...)."""
+        rows; every field gets a leading member axis (``obs`` ``(K, B, obs_dim)``, ...).
+
+        Members not ``active`` (``None``: all are) draw nothing — a solo buffer is not
+        sampled before its run's updates begin — and get row 0 ``batch_size`` times, which
+        an update that leaves them untouched never reads into anything kept."""
         if not 1 <= batch_size <= self.size:
             raise ValueError(f"batch_size: must be in [1, {self.size}] (the stored count), "
                              f"got {batch_size}")
-        idx = torch.stack([torch.randint(0, self.size, (batch_size,), generator=g,
-                                         device=self.device) for g in self.generators])
+        idx = torch.stack([
+            torch.randint(0, self.size, (batch_size,), generator=g, device=self.device)
+            if active is None or active[k]
+            else torch.zeros(batch_size, dtype=torch.long, device=self.device)
+            for k, g in enumerate(self.generators)])
         at = (self._members, idx)
         return Batch(obs=self.obs[at], action=self.action[at], reward=self.reward[at],
                      next_obs=self.next_obs[at], terminated=self.terminated[at].float())
+
+    def load_member_state_dict(self, member: int, sd: dict[str, Any]) -> None:
+        """Restore member ``member``'s rows and generator from a solo buffer's state dict
+        (:meth:`egac.buffer.ReplayBuffer.state_dict`). All members share ``pos`` and
+        ``size``: a state that disagrees with the members already loaded is refused."""
+        if int(sd["capacity"]) != self.capacity:
+            raise ValueError(f"buffer state has capacity {sd['capacity']}, this buffer "
+                             f"{self.capacity} (algo.buffer_size)")
+        pos, size = int(sd["pos"]), int(sd["size"])
+        if member and (pos, size) != (self.pos, self.size):
+            raise ValueError(f"buffer state of member {member} is at pos {pos}, size {size}; "
+                             f"the others at pos {self.pos}, size {self.size}")
+        for name in FIELDS:
+            rows, store = sd[name], getattr(self, name)
+            if rows.shape[0] not in (size, self.capacity) or rows.shape[1:] != store.shape[2:]:
+                raise ValueError(f"{name}: state shape {tuple(rows.shape)} does not fit "
+                                 f"buffer rows {tuple(store.shape[2:])} with size {size}")
+            store[member, : rows.shape[0]] = rows.to(self.device)
+        self.pos, self.size = pos, size
+        load_generator_state(self.generators[member], sd["generator"],
+                             f"replay buffer of member {member}")
 
     def member_state_dict(self, member: int) -> dict[str, Any]:
         """Member ``member``'s buffer in :meth:`egac.buffer.ReplayBuffer.state_dict`'s format

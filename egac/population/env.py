@@ -45,3 +45,25 @@ def member_env_state(env: ARAEnv, k: int, member: int, seed: int) -> dict[str, A
     out = {key: members(sd[key], k)[member].clone() for key in ARAEnv._STATE}
     out.update(seed=seed, num_envs=n)
     return out
+
+
+def load_member_env_states(env: ARAEnv, states: Sequence[dict[str, Any]]) -> None:
+    """Restore every member's rows of ``env`` from its solo env state (a checkpoint's
+    ``state["env"]``, as :func:`member_env_state` writes it), member k into rows
+    ``k·n .. (k+1)·n − 1``."""
+    k = len(states)
+    n = env.num_envs // k
+    for i, sd in enumerate(states):
+        if int(sd["num_envs"]) != n:
+            raise ValueError(f"env state of member {i} was saved with env.num_envs="
+                             f"{sd['num_envs']}, this population has env.num_envs={n}")
+    sd: dict[str, Any] = {}
+    for key in ARAEnv._STATE:
+        # Into a copy of the env's own tensor, so that its memory layout (the simulator's
+        # (k, n) storage of (n, k) views) is the one that continues.
+        whole = getattr(env, key).clone()
+        for i, s in enumerate(states):
+            members(whole, k)[i].copy_(s[key])
+        sd[key] = whole
+    sd.update(seed=env.seed, num_envs=env.num_envs)
+    env.load_state_dict(sd)

@@ -97,9 +97,18 @@ class PopulationLearner:
         device: where everything lives.
         impl: ``"vmap"`` or ``"bmm"`` (module doc).
 
-    ``act(obs (K, n, obs_dim), global_step) -> (K, n, act_dim)``;
-    ``update(batch, global_step)`` with a stacked :class:`~egac.buffer.Batch` (``(K, B, ...)``)
-    returns detached ``(K,)`` ``critic_loss`` and ``actor_loss``.
+    ``act(obs (K, n, obs_dim), global_step, acting) -> (K, n, act_dim)``;
+    ``update(batch, global_step, active)`` with a stacked :class:`~egac.buffer.Batch`
+    (``(K, B, ...)``) returns detached ``(K,)`` ``critic_loss`` and ``actor_loss``.
+
+    Activity masks: ``active`` (K host bools; ``None`` is all) says which members take
+    this update. An inactive member — one still warming up to its own
+    ``algo.learning_starts``, or one frozen after going non-finite — draws nothing from
+    its generators, and its parameters, targets, Adam moments and step count are left
+    exactly as they were (``torch.where`` over the ``(K,)`` mask: a NaN member's gradients
+    cannot leak into them, as ``0 · NaN`` would in a masked lerp). The mask is on the host
+    because which generators draw is decided in Python; all members active takes the
+    unmasked arithmetic, which selects the very same numbers.
     """
 
     def __init__(self, cfgs: Sequence[Config], obs_dim: int, act_dim: int,
@@ -119,6 +128,7 @@ class PopulationLearner:
         self.k = k = len(cfgs)
         self.impl = impl
         self.device = device
+        self.act_dim = act_dim
         self.members = [ALGOS[name].learner(obs_dim, act_dim, action_bound, c.algo, device,
                                             c.seed) for c in cfgs]
         self.ddpgs: list[DDPG] = [m.ddpg if isinstance(m, EgAC) else m for m in self.members]
@@ -157,7 +167,10 @@ class PopulationLearner:
         compile_ = cfgs[0].algo.compile
         self._critic_step = Step(self._critic_grads, "population critic update", compile_)
         self._actor_step = Step(self._actor_grads, "population actor update", compile_)
-        self.n_updates = 0
+        self.n_updates = [0] * k
+        """Each member's update count (its solo learner's ``n_updates``)."""
+        self._last_actor_loss = torch.zeros(k, device=device)
+        self._masks: dict[tuple[bool, ...], Tensor] = {}
 
     def _stack(self, per_member: list[list[Tensor]]) -> list[Tensor]:
         """Stack member tensors ``i`` into ``(K, ...)`` and make each member's tensor a view
@@ -171,9 +184,14 @@ class PopulationLearner:
         return stacked
 
     # ------------------------------------------------------------------------ acting
-    def act(self, obs: Tensor, global_step: int) -> Tensor:
-        """Each member's own action on its envs: ``(K, n, obs_dim) -> (K, n, act_dim)``."""
-        return torch.stack([m.act(obs[k], global_step) for k, m in enumerate(self.members)])
+    def act(self, obs: Tensor, global_step: int,
+            acting: Sequence[bool] | None = None) -> Tensor:
+        """Each member's own action on its envs: ``(K, n, obs_dim) -> (K, n, act_dim)``;
+        zeros for members not ``acting`` (frozen ones: their NaN actor must not drive
+        their envs, and their generators are no one's concern any more)."""
+        return torch.stack([m.act(obs[k], global_step) if acting is None or acting[k]
+                            else obs.new_zeros(obs.shape[1], self.act_dim)
+                            for k, m in enumerate(self.members)])
 
     # ---------------------------------------------------------------------- learning
     def _fn(self, net: str, params: list[Tensor], target: bool = False) -> Callable[..., Any]:
@@ -238,11 +256,13 @@ class PopulationLearner:
             on = on.view(-1, 1, 1)
         return torch.where(on, self._blend(obs, mu, a_e, eta), mu)
 
-    def _guide_inputs(self, batch: Batch, global_step: int) -> tuple[Tensor, ...]:
-        """Each Eg-ac member's blend inputs (a^E, η from its own ARC generator), stacked,
-        with the mask of members whose guide is on; ``()`` when none is."""
+    def _guide_inputs(self, batch: Batch, global_step: int,
+                      active: Sequence[bool]) -> tuple[Tensor, ...]:
+        """Each active Eg-ac member's blend inputs (a^E, η from its own ARC generator, at
+        its own cap, schedule and cutoff), stacked, with the mask of members whose guide is
+        on; ``()`` when none is."""
         got = [g.inputs(Batch(*(f[k] for f in _fields(batch))), global_step)
-               if g is not None else None for k, g in enumerate(self.guides)]
+               if g is not None and active[k] else None for k, g in enumerate(self.guides)]
         if all(x is None for x in got):
             return ()
         b = batch.obs.shape[1]
@@ -252,55 +272,109 @@ class PopulationLearner:
         on = torch.tensor([x is not None for x in got], device=self.device)
         return a_e, eta, on
 
+    def _mask(self, active: Sequence[bool]) -> Tensor | None:
+        """``active`` as a ``(K,)`` bool tensor on the device, or ``None`` when all are
+        (cached: the set changes a few times a run, so the copy to the device is rare)."""
+        key = tuple(bool(a) for a in active)
+        if all(key):
+            return None
+        if key not in self._masks:
+            self._masks[key] = torch.tensor(key, device=self.device)
+        return self._masks[key]
+
+    @staticmethod
+    def _keep(mask: Tensor | None, new: Tensor, old: Tensor) -> Tensor:
+        """``new`` for active members, ``old`` for the others (mask ``(K,)``)."""
+        if mask is None:
+            return new
+        return torch.where(mask.view((-1,) + (1,) * (new.dim() - 1)), new, old)
+
     @torch.no_grad()
-    def _adam(self, net: str, grads: list[Tensor]) -> None:
-        """:func:`egac.algos.functional.adam_step` for K members at once, with each member's
-        learning rate (a ``(K,)`` tensor; the bias corrections in float64, as there)."""
+    def _adam(self, net: str, grads: list[Tensor], mask: Tensor | None) -> None:
+        """:func:`egac.algos.functional.adam_step` for the active members at once, with
+        each member's learning rate (a ``(K,)`` tensor; the bias corrections in float64,
+        as there). An inactive member's step count stays, so its next step is its own."""
         b1, b2 = self.betas
         step = self.steps[net]
-        step.add_(1)
+        if mask is None:
+            step.add_(1)
+        else:
+            step.add_(mask.to(step.dtype))
         t64 = step.to(torch.float64)
         step_size = (self.lr[net] / (1.0 - b1 ** t64)).to(torch.float32)
         bc2_sqrt = (1.0 - b2 ** t64).sqrt().to(torch.float32)
         for p, g, m, v in zip(self.params[net], grads, self.exp_avg[net], self.exp_avg_sq[net],
                               strict=True):
             shape = (-1,) + (1,) * (p.dim() - 1)
-            m.lerp_(g, 1.0 - b1)
-            v.mul_(b2).addcmul_(g, g, value=1.0 - b2)
-            p.sub_(step_size.view(shape) * (m / (v.sqrt() / bc2_sqrt.view(shape)).add_(self.eps)))
+            if mask is None:
+                m.lerp_(g, 1.0 - b1)
+                v.mul_(b2).addcmul_(g, g, value=1.0 - b2)
+                p.sub_(step_size.view(shape)
+                       * (m / (v.sqrt() / bc2_sqrt.view(shape)).add_(self.eps)))
+                continue
+            m_new = m.lerp(g, 1.0 - b1)
+            v_new = (v * b2).addcmul_(g, g, value=1.0 - b2)
+            p_new = p - step_size.view(shape) * (m_new / (v_new.sqrt()
+                                                          / bc2_sqrt.view(shape)).add_(self.eps))
+            m.copy_(self._keep(mask, m_new, m))
+            v.copy_(self._keep(mask, v_new, v))
+            p.copy_(self._keep(mask, p_new, p))
 
     @torch.no_grad()
-    def _soft_update(self) -> None:
-        """Polyak step θ' ← τθ + (1 − τ)θ' of every target, each member with its τ (Eq. 10-11)."""
+    def _soft_update(self, mask: Tensor | None) -> None:
+        """Polyak step θ' ← τθ + (1 − τ)θ' of every target, each member with its τ (Eq. 10-11);
+        inactive members' targets stay."""
         for net in ("actor", "critic"):
             for t, p in zip(self.targets[net], self.params[net], strict=True):
-                t.lerp_(p, self.tau.view((-1,) + (1,) * (p.dim() - 1)))
+                tau = self.tau.view((-1,) + (1,) * (p.dim() - 1))
+                if mask is None:
+                    t.lerp_(p, tau)
+                else:
+                    t.copy_(self._keep(mask, t.lerp(p, tau), t))
 
-    def update(self, batch: Batch, global_step: int) -> dict[str, Tensor]:
-        """One DDPG update of every member (Eq. 6-11, in :meth:`egac.algos.td3.TD3._update`'s
-        order: critic step, actor step on the stepped critic, Polyak step); ``(K,)`` metrics."""
-        tin = self._guide_inputs(batch, global_step)
+    def update(self, batch: Batch, global_step: int,
+               active: Sequence[bool] | None = None) -> dict[str, Tensor]:
+        """One DDPG update of the ``active`` members (all when ``None``; class doc), as
+        :meth:`egac.algos.td3.TD3._update` orders it: critic step, actor step on the
+        stepped critic, Polyak step (Eq. 6-11). Detached ``(K,)`` metrics, 0 for the
+        inactive members (so that summing them over updates stays finite)."""
+        active = [True] * self.k if active is None else list(active)
+        mask = self._mask(active)
+        tin = self._guide_inputs(batch, global_step, active)
         grads, loss_q = self._critic_step(self.params["critic"], self.targets["actor"],
                                           self.targets["critic"], batch)
-        self._adam("critic", grads)
+        self._adam("critic", grads, mask)
         critic_now = [p.detach() for p in self.params["critic"]]
         grads, loss_pi = self._actor_step(self.params["actor"], critic_now, batch.obs, tin)
-        self._adam("actor", grads)
-        self._soft_update()
-        self.n_updates += 1
-        self._last_actor_loss = loss_pi.detach()
-        return {"critic_loss": loss_q.detach(), "actor_loss": loss_pi.detach()}
+        self._adam("actor", grads, mask)
+        self._soft_update(mask)
+        for k, a in enumerate(active):
+            self.n_updates[k] += a
+        loss_q, loss_pi = loss_q.detach(), loss_pi.detach()
+        self._last_actor_loss = self._keep(mask, loss_pi, self._last_actor_loss)
+        if mask is not None:
+            loss_q, loss_pi = (torch.where(mask, x, torch.zeros_like(x)) for x in (loss_q, loss_pi))
+        return {"critic_loss": loss_q, "actor_loss": loss_pi}
 
     # ------------------------------------------------------------------- the members
     def member_state_dict(self, k: int) -> dict[str, Any]:
         """Member ``k``'s learner state as its solo learner's ``state_dict()`` holds it
         (tensors copied out of the stacks, so a checkpoint holds only the member's rows)."""
         d = self.ddpgs[k]
-        d.n_updates = self.n_updates
-        if self.n_updates:
+        d.n_updates = self.n_updates[k]
+        if self.n_updates[k]:
             d._last_actor_loss = self._last_actor_loss[k].clone()
         return tree_map(lambda x: x.clone() if isinstance(x, Tensor) else x,
                         self.members[k].state_dict())
+
+    def load_member_state_dict(self, k: int, sd: dict[str, Any]) -> None:
+        """Restore member ``k`` from its solo learner's state dict (a checkpoint's
+        ``state["learner"]``): the member's own ``load_state_dict`` copies into its rows
+        of the stacks in place, and its update count and last actor loss come along."""
+        self.members[k].load_state_dict(sd)
+        d = self.ddpgs[k]
+        self.n_updates[k] = d.n_updates
+        self._last_actor_loss[k] = d._last_actor_loss.to(self.device)
 
     def act_metrics(self, k: int) -> dict[str, Tensor]:
         """Member ``k``'s acting metrics since the last call (Eg-ac's ``guide/*``)."""
