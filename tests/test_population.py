@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from torch import Tensor
 
 from egac.buffer import Batch, ReplayBuffer
 from egac.checkpoint import load_checkpoint
@@ -88,7 +89,7 @@ TINY = ["device=cpu", "train.progress_bar=false", "train.total_steps=300",
         "env.num_envs=2", "algo.actor_hidden=[32,32,32]", "algo.critic_state_hidden=[32]",
         "algo.critic_action_hidden=[32]", "algo.critic_joint_hidden=[32]",
         "algo.batch_size=32", "algo.learning_starts=64", "algo.buffer_size=1000",
-        "algo.compile=false"]
+        "algo.compile=false", "train.final_eval_episodes=8"]
 
 
 def _episodes(run_dir: Path) -> pd.DataFrame:
@@ -99,14 +100,16 @@ def _final_learner(run_dir: Path) -> dict:
     return load_checkpoint(run_dir)["state"]["learner"]
 
 
-def _assert_same_run(got: Path, want: Path, param_atol: float = 5e-3) -> None:
+def _assert_same_run(got: Path, want: Path, param_atol: float = 5e-3,
+                     final_eval: bool = True) -> None:
     """Episodes (return, length) and final learner state equal to rounding: the parameter
     tolerance of tests/test_reference.py's training test. Inside K > 1 the products are
     batched (other blocking, ~1e-8 per update) and a few hundred updates of acting on
     the result grow that to ~5e-4 of a late return (a population of one is bit-equal);
     Adam turns rounding on near-zero gradients into whole ±lr steps, so the parameters
     then drift by some tens of lr (``param_atol``). The update itself is pinned tightly
-    by test_stacked_update_is_each_members_solo_update."""
+    by test_stacked_update_is_each_members_solo_update. With ``final_eval``, the
+    ``final_eval.csv`` too (:func:`_assert_same_final_eval`)."""
     a, b = _episodes(got), _episodes(want)
     assert len(a) == len(b) > 0
     assert (a["length"].to_numpy() == b["length"].to_numpy()).all()
@@ -116,6 +119,19 @@ def _assert_same_run(got: Path, want: Path, param_atol: float = 5e-3) -> None:
     assert flat_a.keys() == flat_b.keys()
     worst = max(((flat_a[n] - t).abs().max().item(), n) for n, t in flat_b.items())
     assert worst[0] <= param_atol, f"{worst[1]} differs by {worst[0]:.2e}"
+    if final_eval:
+        _assert_same_final_eval(got, want)
+
+
+def _assert_same_final_eval(got: Path, want: Path) -> None:
+    """The member's final evaluation is its solo run's: same table, numbers to rounding."""
+    a, b = pd.read_csv(got / "final_eval.csv"), pd.read_csv(want / "final_eval.csv")
+    assert list(a.columns) == list(b.columns) and len(a) == len(b) == 3
+    for col in a.columns:
+        if not pd.api.types.is_numeric_dtype(b[col]):
+            assert list(a[col]) == list(b[col])
+        else:
+            np.testing.assert_allclose(a[col], b[col], rtol=2e-3, atol=1e-4, err_msg=col)
 
 
 def _solo(cfg, run_dir: Path) -> Path:
@@ -203,3 +219,54 @@ def test_dropout_is_refused_with_the_reason(tmp_path: Path) -> None:
     cfg = compose_config(["+algo=ddpg", *TINY, "algo.dropout=0.5"])
     with pytest.raises(ConfigError, match="algo.dropout: must be 0 in a population.*global"):
         train_population([cfg], [tmp_path / "a"])
+
+
+# ---------------------------------------------------------------------- activity masks
+def _stacked_tensors(pop: PopulationLearner) -> list[Tensor]:
+    return [t for net in ("actor", "critic")
+            for t in (*pop.params[net], *pop.targets[net], *pop.exp_avg[net],
+                      *pop.exp_avg_sq[net], pop.steps[net])]
+
+
+def _batch(gen: torch.Generator, k: int = 3, b: int = 32) -> Batch:
+    obs = 0.1 * torch.randn(k, b, 9, generator=gen)
+    return Batch(obs, 0.05 * torch.rand(k, b, 3, generator=gen), -torch.rand(k, b, generator=gen),
+                 obs + 0.01 * torch.randn(k, b, 9, generator=gen),
+                 (torch.rand(k, b, generator=gen) < 0.1).float())
+
+
+def test_an_inactive_member_is_left_exactly_untouched_even_when_nan() -> None:
+    cfgs = [compose_config(["+algo=egac", *TINY, f"seed={s}"]) for s in (1, 2, 3)]
+    pops = [PopulationLearner(cfgs, 9, 3, 0.05, torch.device("cpu")) for _ in range(2)]
+    gen = torch.Generator().manual_seed(0)
+    for pop in pops:
+        pop.update(_batch(torch.Generator().manual_seed(9)), 0)  # every member has stepped
+    with torch.no_grad():  # member 1 of the second population diverged
+        for t in pops[1].params["critic"]:
+            t[1].fill_(float("nan"))
+    before = [[t[1].clone() for t in _stacked_tensors(pop)] for pop in pops]
+    for step in range(1, 4):
+        batch = _batch(gen)
+        got = [pop.update(batch, step, active=[True, False, True]) for pop in pops]
+        assert (got[1]["critic_loss"][1] == 0) and got[1]["critic_loss"].isfinite().all()
+    for pop, old in zip(pops, before, strict=True):
+        for t, o in zip(_stacked_tensors(pop), old, strict=True):
+            torch.testing.assert_close(t[1], o, rtol=0, atol=0, equal_nan=True)
+        assert pop.n_updates == [4, 1, 4]
+    # The NaN neighbour changed nothing of the others, bit for bit.
+    for a, b in zip(_stacked_tensors(pops[0]), _stacked_tensors(pops[1]), strict=True):
+        torch.testing.assert_close(a[[0, 2]], b[[0, 2]], rtol=0, atol=0)
+
+
+def test_members_with_their_own_learning_starts_equal_their_solo_runs(tmp_path: Path) -> None:
+    # 1.5 updates per iteration: the carried fraction is each member's own.
+    common = ["+algo=ddpg", *TINY, "train.updates_per_step=0.75"]
+    cfgs = [compose_config([*common, "seed=5"]),
+            compose_config([*common, "seed=6", "algo.learning_starts=150"])]
+    dirs = [tmp_path / "a", tmp_path / "b"]
+    results = train_population(cfgs, dirs)
+    for cfg, d, result in zip(cfgs, dirs, results, strict=True):
+        solo = Trainer(cfg, tmp_path / f"solo_{d.name}").train()
+        assert result.updates == solo.updates
+        _assert_same_run(d, solo.run_dir)
+    assert results[0].updates > results[1].updates
