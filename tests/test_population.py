@@ -4,16 +4,19 @@ run. Tiny networks, uncompiled updates, short runs."""
 from __future__ import annotations
 
 import dataclasses
+import shutil
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from torch import Tensor
 
 from egac.buffer import Batch, ReplayBuffer
-from egac.checkpoint import load_checkpoint
+from egac.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
 from egac.checks import ConfigError
 from egac.compose import compose_config
 from egac.config import ALGOS
@@ -21,10 +24,10 @@ from egac.evaluate import load_policy
 from egac.population.buffer import StackedReplayBuffer
 from egac.population.env import make_population_env, members
 from egac.population.learner import PopulationLearner
-from egac.population.trainer import train_population
+from egac.population.trainer import PopulationTrainer, resume_checkpoints, train_population
 from egac.sim.config import EnvConfig
 from egac.sim.env import ARAEnv
-from egac.trainer import Trainer, float_tensors, make_learner
+from egac.trainer import NonFiniteError, Trainer, float_tensors, make_learner
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -94,6 +97,12 @@ TINY = ["device=cpu", "train.progress_bar=false", "train.total_steps=300",
 
 def _episodes(run_dir: Path) -> pd.DataFrame:
     return pd.read_csv(run_dir / "episodes.csv")
+
+
+def _scalars(run_dir: Path) -> dict[str, dict[int, float]]:
+    ea = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+    ea.Reload()
+    return {tag: {e.step: e.value for e in ea.Scalars(tag)} for tag in ea.Tags()["scalars"]}
 
 
 def _final_learner(run_dir: Path) -> dict:
@@ -270,3 +279,132 @@ def test_members_with_their_own_learning_starts_equal_their_solo_runs(tmp_path: 
         assert result.updates == solo.updates
         _assert_same_run(d, solo.run_dir)
     assert results[0].updates > results[1].updates
+
+
+# ------------------------------------------------------------------- failure isolation
+# A legitimate config that diverges: a progress bonus near float32's limit makes the
+# stored rewards ~1e35, the TD error's square overflows at the first update (step 150),
+# and the check at that log interval finds it; step 100's checkpoint is good.
+DIVERGING = ["seed=2", "algo.learning_starts=150", "algo.hrlp.mode=asymmetric",
+             "algo.hrlp.progress_gain=3e38"]
+CKPT = ["train.checkpoint_interval=100"]
+
+
+def test_a_diverging_member_is_frozen_and_the_others_finish_as_without_it(
+        tmp_path: Path) -> None:
+    cfgs = [compose_config(["+algo=egac", *TINY, *CKPT, *m])
+            for m in (["seed=1"], DIVERGING, ["seed=3"])]
+    dirs = [tmp_path / f"m{k}" for k in range(3)]
+    results = train_population(cfgs, dirs)
+    failed = results[1]
+    assert isinstance(failed, NonFiniteError)
+    with pytest.raises(NonFiniteError) as solo:  # what its solo run says, and leaves
+        Trainer(cfgs[1], tmp_path / "solo").train()
+    assert "at step 150" in str(solo.value) and "step_000000100.pt" in str(solo.value)
+    assert str(failed) == f"{dirs[1]}: " + str(solo.value).replace(str(tmp_path / "solo"),
+                                                                    str(dirs[1]))
+    assert sorted(p.name for p in (dirs[1] / "checkpoints").iterdir()) == ["step_000000100.pt"]
+    assert load_checkpoint(dirs[1])["meta"]["global_step"] == 100
+    pd.testing.assert_frame_equal(_episodes(dirs[1]).drop(columns="wall_time"),
+                                  _episodes(tmp_path / "solo").drop(columns="wall_time"))
+    assert not (dirs[1] / "final_eval.csv").exists()
+    assert max(max(v) for v in _scalars(dirs[1]).values()) == 100  # nothing logged after
+    # The two others, against the same two trained without their diverging neighbour.
+    alone = [tmp_path / "a0", tmp_path / "a2"]
+    train_population([cfgs[0], cfgs[2]], alone)
+    for k, want in zip((0, 2), alone, strict=True):
+        assert results[k].global_step == 300 and results[k].final_eval is not None
+        _assert_same_run(dirs[k], want)
+
+
+def test_a_population_whose_members_all_fail_returns_their_errors(tmp_path: Path) -> None:
+    cfgs = [compose_config(["+algo=egac", *TINY, *m])
+            for m in (DIVERGING, [*DIVERGING[1:], "seed=4"])]
+    results = train_population(cfgs, [tmp_path / "a", tmp_path / "b"])
+    assert all(isinstance(r, NonFiniteError) for r in results)
+    assert "no checkpoint was written before it" in str(results[0])
+    assert str(results[1]).startswith(f"{tmp_path / 'b'}: non-finite ")
+
+
+# ----------------------------------------------------------------------------- resume
+def _resumed(cfgs: list, dirs: list[Path]) -> list:
+    return [dataclasses.replace(c, resume=str(d)) for c, d in zip(cfgs, dirs, strict=True)]
+
+
+def test_a_population_resumed_after_a_checkpoint_ends_as_the_uninterrupted_one(
+        tmp_path: Path) -> None:
+    cfgs = [compose_config(["+algo=egac", *TINY, *CKPT, *m])
+            for m in (["seed=1"], ["seed=2", "algo.learning_starts=150"])]
+    dirs = [tmp_path / "m0", tmp_path / "m1"]
+    train_population(cfgs, dirs)
+    for d in dirs:  # the uninterrupted run, kept; then "killed" after step 200's checkpoint
+        shutil.copytree(d, tmp_path / f"whole_{d.name}")
+        (d / "checkpoints" / "step_000000300.pt").unlink()
+        (d / "final_eval.csv").unlink()
+    trainer = PopulationTrainer(_resumed(cfgs, dirs), dirs)
+    assert trainer.global_step == 200 and trainer.updates[1] < trainer.updates[0]
+    results = trainer.train()
+    for d, result in zip(dirs, results, strict=True):
+        whole = tmp_path / f"whole_{d.name}"
+        pd.testing.assert_frame_equal(_episodes(d).drop(columns="wall_time"),
+                                      _episodes(whole).drop(columns="wall_time"),
+                                      check_exact=True)
+        _assert_same_run(d, whole, param_atol=0.0)
+        got, want = _scalars(d), _scalars(whole)
+        assert got.keys() == want.keys()
+        for tag in (t for t in want if not t.startswith("time/")):
+            assert got[tag] == want[tag], tag
+        assert result.global_step == 300
+    # Run again, every member is done: their results, nothing trained or written.
+    before = [_episodes(d) for d in dirs]
+    again = train_population(_resumed(cfgs, dirs), dirs)
+    for d, result, old, new in zip(dirs, again, before, results, strict=True):
+        pd.testing.assert_frame_equal(_episodes(d), old)
+        assert (result.global_step, result.updates, result.episodes) == (
+            300, new.updates, new.episodes)
+        assert result.final_eval.keys() == new.final_eval.keys()
+        assert result.stats == pytest.approx(new.stats)
+
+
+def _fake_checkpoints(run_dir: Path, steps: Sequence[int]) -> None:
+    for s in steps:
+        save_checkpoint(checkpoint_path(run_dir, s), {"global_step": s}, {}, {})
+
+
+def test_resume_takes_the_newest_intact_step_every_unfinished_member_has(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    cfg = compose_config(["+algo=ddpg", *TINY])  # total_steps 300
+    dirs = [tmp_path / f"m{k}" for k in range(3)]
+    _fake_checkpoints(dirs[0], [100, 200, 300])  # done: left as it is
+    _fake_checkpoints(dirs[1], [100, 200, 250])
+    _fake_checkpoints(dirs[2], [100, 200])
+    cfgs = _resumed([cfg] * 3, dirs)
+    assert [c["meta"]["global_step"] for c in resume_checkpoints(cfgs, dirs)] == [300, 200, 200]
+    path = checkpoint_path(dirs[2], 200)  # damaged: all go back to step 100
+    path.write_bytes(path.read_bytes()[:-5] + b"XXXXX")
+    with caplog.at_level("WARNING"):
+        got = resume_checkpoints(cfgs, dirs)
+    assert [c["meta"]["global_step"] for c in got] == [300, 100, 100]
+    assert "member 1" in caplog.text and "not its newest checkpoint (step 250)" in caplog.text
+
+
+def test_resume_refuses_what_cannot_work_naming_the_member(tmp_path: Path) -> None:
+    cfg = compose_config(["+algo=ddpg", *TINY])
+    dirs = [tmp_path / "m0", tmp_path / "m1"]
+    _fake_checkpoints(dirs[0], [100, 200])
+    _fake_checkpoints(dirs[1], [150])
+    with pytest.raises(ConfigError, match=r"resume: the members have no intact checkpoint at "
+                                          r"a common step: member 0 has steps 200, 100; "
+                                          r"member 1 \(.*m1\) lacks step 200; member 1 "
+                                          r"\(.*m1\) lacks step 100"):
+        train_population(_resumed([cfg] * 2, dirs), dirs)
+    with pytest.raises(ConfigError, match=r"resume: member 1 resumes .*m0, not its own run "
+                                          r"dir .*m1; a population resumes each member"):
+        train_population(_resumed([cfg] * 2, [dirs[0], dirs[0]]), dirs)
+    with pytest.raises(ConfigError, match=r"resume: member 0 resumes .*member 1 does not"):
+        train_population([dataclasses.replace(cfg, resume=str(dirs[0])), cfg], dirs)
+    with pytest.raises(ConfigError, match=r"resume: member 1 cannot resume: checkpoint .*m2"):
+        train_population(_resumed([cfg] * 2, [dirs[0], tmp_path / "m2"]),
+                         [dirs[0], tmp_path / "m2"])
+    with pytest.raises(FileExistsError, match="already holds another run's results"):
+        train_population([cfg, cfg], dirs)  # a fresh population in used run dirs

@@ -42,7 +42,7 @@ def member_env_state(env: ARAEnv, k: int, member: int, seed: int) -> dict[str, A
     ``num_envs = n``), so that a solo run resumes from it."""
     sd = env.state_dict()
     n = env.num_envs // k
-    out = {key: members(sd[key], k)[member].clone() for key in ARAEnv._STATE}
+    out = {key: member_rows(sd[key], k, member) for key in ARAEnv._STATE}
     out.update(seed=seed, num_envs=n)
     return out
 
@@ -67,3 +67,23 @@ def load_member_env_states(env: ARAEnv, states: Sequence[dict[str, Any]]) -> Non
         sd[key] = whole
     sd.update(seed=env.seed, num_envs=env.num_envs)
     env.load_state_dict(sd)
+
+
+def member_rows(x: Tensor, k: int, member: int) -> Tensor:
+    """A copy of member ``member``'s rows of an env batch ``x (K·n, d)`` in the memory
+    layout a solo env's tensor has: the simulator's step returns ``(n, d)`` views of
+    ``(d, n)`` storage, and products on the other layout round differently, so a run
+    resumed from a copy in another layout would drift from the uninterrupted one by
+    rounding."""
+    rows = members(x, k)[member]
+    if x.dim() == 2 and x.stride(0) == 1 and x.shape[1] > 1:
+        return rows.T.contiguous().T
+    return rows.clone()
+
+
+def join_members(xs: Sequence[Tensor]) -> Tensor:
+    """The members' ``(n, d)`` rows as one env batch ``(K·n, d)`` in their own layout
+    (the inverse of :func:`member_rows`)."""
+    if xs[0].dim() == 2 and xs[0].stride(0) == 1 and xs[0].shape[1] > 1:
+        return torch.cat([x.T for x in xs], dim=1).T
+    return torch.cat(list(xs))

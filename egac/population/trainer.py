@@ -58,9 +58,11 @@ from egac.config import Config, resolve_device, to_primitive, validate
 from egac.logger import Logger, flatten_hparams
 from egac.population.buffer import StackedReplayBuffer
 from egac.population.env import (
+    join_members,
     load_member_env_states,
     make_population_env,
     member_env_state,
+    member_rows,
     members,
 )
 from egac.population.learner import PopulationLearner
@@ -268,7 +270,9 @@ class PopulationTrainer:
         self._acc_count = [0] * k
         self.last_checkpoints: list[Path | None] = [None] * k
         self.failures: list[NonFiniteError | None] = [None] * k
-        self.obs = members(self.env.reset(), k)
+        self._obs_batch = self.env.reset()
+        """The env batch ``(K·n, obs_dim)`` that ``obs`` views by member."""
+        self.obs = members(self._obs_batch, k)
         if checkpoints is not None:
             self._resume(checkpoints)
         resume_step = self.global_step if checkpoints is not None else None
@@ -295,7 +299,7 @@ class PopulationTrainer:
         return {
             "trainer": {"global_step": self.global_step, "updates": self.updates[k],
                         "pending_updates": self.pending_updates[k],
-                        "obs": self.obs[k].clone(),
+                        "obs": member_rows(self._obs_batch, self.k, k),
                         # A solo run's sums are empty when it has not updated since its
                         # last log; this member's (K,) slot then only holds zeros.
                         "metric_sums": ({n: v[k].clone() for n, v in self._acc.items()}
@@ -365,7 +369,8 @@ class PopulationTrainer:
             self.global_step = steps.pop()
             self.updates = [int(t["updates"]) for t in trainers]
             self.pending_updates = [float(t["pending_updates"]) for t in trainers]
-            self.obs = torch.stack([t["obs"].to(self.device) for t in trainers])
+            self._obs_batch = join_members([t["obs"].to(self.device) for t in trainers])
+            self.obs = members(self._obs_batch, self.k)
             self._acc_count = [int(t["metric_count"]) for t in trainers]
             names = list(dict.fromkeys(n for t in trainers for n in t["metric_sums"]))
             zero = torch.zeros((), device=self.device)
@@ -503,6 +508,7 @@ class PopulationTrainer:
                     if live[i]:
                         m.on_episode_end(done[i])
                         logger.stage_episodes(step, done[i], ret[i], length[i], success[i])
+                self._obs_batch = out.obs
                 self.obs = obs = members(out.obs, k)
 
                 due = self._updates_due()
