@@ -408,3 +408,22 @@ def test_resume_refuses_what_cannot_work_naming_the_member(tmp_path: Path) -> No
                          [dirs[0], tmp_path / "m2"])
     with pytest.raises(FileExistsError, match="already holds another run's results"):
         train_population([cfg, cfg], dirs)  # a fresh population in used run dirs
+
+
+# ------------------------------------------------------- keys that live in the members
+GUIDE_MEMBERS = [
+    ["seed=1", "algo.noise=gaussian", "algo.noise_scale=0.01", "algo.arc.schedule=linear",
+     "algo.arc.cutoff_step=200", "algo.hrlp.mode=potential", "algo.hrlp.potential_scale=2.0"],
+    ["seed=2", "algo.noise_scale=0.005", "algo.encourager.theta_e=[0.3,0.1]",
+     "algo.arc.eta_cap=0.5", "algo.arc.cutoff_step=100", "algo.hrlp.mode=asymmetric",
+     "algo.hrlp.progress_gain=3.0", "algo.hrlp.regress_gain=0.2"],
+]
+
+
+def test_members_differing_in_noise_guide_and_hrlp_equal_their_solo_runs(
+        tmp_path: Path) -> None:
+    cfgs = [compose_config(["+algo=egac", *TINY, *m]) for m in GUIDE_MEMBERS]
+    dirs = [tmp_path / "a", tmp_path / "b"]
+    train_population(cfgs, dirs)
+    for cfg, d in zip(cfgs, dirs, strict=True):
+        _assert_same_run(d, _solo(cfg, tmp_path / f"solo_{d.name}"))

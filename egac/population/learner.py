@@ -27,8 +27,12 @@ What stays per member in Python: the draws from member generators (a generator i
 stream) — batch indices (egac/population/buffer.py), exploration noise and Eg-ac's η and
 encourager inputs for the update. Scalars the batched update uses are ``(K,)`` tensors
 (``lr_actor``, ``lr_critic``, ``gamma``, ``tau``), so members may differ without a
-recompile; the others (``noise_scale``, θᴱ, ``eta_cap``, ``cutoff_step``) live in each
-member's own objects, used by its uncompiled acting and draws.
+recompile; the others (``noise`` and ``noise_scale``, θᴱ, ``eta_cap``, ``cutoff_step``,
+the ARC ``schedule``, HRLP's ``mode`` and gains, ``learning_starts`` for the warm-up
+actions) live in each member's own objects, used by its uncompiled acting, reward
+shaping and draws. Which members take an update is an activity mask (class doc): a
+member warming up to its own ``learning_starts`` or frozen after a failure is left
+exactly as it is.
 
 Dropout is refused: it draws from the global torch RNG, one stream that K members cannot
 split, so a member's dropout masks would depend on K and on its neighbours.
