@@ -244,9 +244,10 @@ def _batch(gen: torch.Generator, k: int = 3, b: int = 32) -> Batch:
                  (torch.rand(k, b, generator=gen) < 0.1).float())
 
 
-def test_an_inactive_member_is_left_exactly_untouched_even_when_nan() -> None:
+@pytest.mark.parametrize("impl", ["vmap", "bmm"])
+def test_an_inactive_member_is_left_exactly_untouched_even_when_nan(impl: str) -> None:
     cfgs = [compose_config(["+algo=egac", *TINY, f"seed={s}"]) for s in (1, 2, 3)]
-    pops = [PopulationLearner(cfgs, 9, 3, 0.05, torch.device("cpu")) for _ in range(2)]
+    pops = [PopulationLearner(cfgs, 9, 3, 0.05, torch.device("cpu"), impl) for _ in range(2)]
     gen = torch.Generator().manual_seed(0)
     for pop in pops:
         pop.update(_batch(torch.Generator().manual_seed(9)), 0)  # every member has stepped
@@ -282,11 +283,12 @@ def test_members_with_their_own_learning_starts_equal_their_solo_runs(tmp_path: 
 
 
 # ------------------------------------------------------------------- failure isolation
-# A legitimate config that diverges: a progress bonus near float32's limit makes the
-# stored rewards ~1e35, the TD error's square overflows at the first update (step 150),
-# and the check at that log interval finds it; step 100's checkpoint is good.
-DIVERGING = ["seed=2", "algo.learning_starts=150", "algo.hrlp.mode=asymmetric",
-             "algo.hrlp.progress_gain=3e38"]
+# A legitimate config that diverges: a progress bonus beyond float32's range (finite as a
+# Python float, as validation checks) makes the stored rewards inf or NaN, the first update
+# (step 130) turns the member's parameters NaN, it acts with them on its envs until the
+# check at the next log (step 150) finds it; step 100's checkpoint is good.
+DIVERGING = ["seed=2", "algo.learning_starts=130", "algo.hrlp.mode=asymmetric",
+             "algo.hrlp.progress_gain=1e39"]
 CKPT = ["train.checkpoint_interval=100"]
 
 
