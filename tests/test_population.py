@@ -366,6 +366,11 @@ def test_a_population_resumed_after_a_checkpoint_ends_as_the_uninterrupted_one(
             300, new.updates, new.episodes)
         assert result.final_eval.keys() == new.final_eval.keys()
         assert result.stats == pytest.approx(new.stats)
+    # A re-run sweep with a job that had not started: done and fresh members together.
+    mixed = train_population([*_resumed(cfgs[:1], dirs[:1]), cfgs[1]],
+                             [dirs[0], tmp_path / "fresh"])
+    assert mixed[0].updates == results[0].updates and mixed[1].global_step == 300
+    _assert_same_run(tmp_path / "fresh", dirs[1])  # alone, not in K = 2: to rounding
 
 
 def _fake_checkpoints(run_dir: Path, steps: Sequence[int]) -> None:
@@ -404,7 +409,8 @@ def test_resume_refuses_what_cannot_work_naming_the_member(tmp_path: Path) -> No
                                           r"dir .*m1; a population resumes each member"):
         train_population(_resumed([cfg] * 2, [dirs[0], dirs[0]]), dirs)
     with pytest.raises(ConfigError, match=r"resume: member 0 resumes .*member 1 does not"):
-        train_population([dataclasses.replace(cfg, resume=str(dirs[0])), cfg], dirs)
+        PopulationTrainer([dataclasses.replace(cfg, resume=str(dirs[0])), cfg],
+                          [dirs[0], tmp_path / "new"])
     with pytest.raises(ConfigError, match=r"resume: member 1 cannot resume: checkpoint .*m2"):
         train_population(_resumed([cfg] * 2, [dirs[0], tmp_path / "m2"]),
                          [dirs[0], tmp_path / "m2"])

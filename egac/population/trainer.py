@@ -22,7 +22,7 @@ floating-point rounding, whatever K and its neighbours:
 - resume: members whose ``resume`` is their own run dir continue together from the
   newest step at which every one of them has an intact checkpoint
   (:func:`resume_checkpoints`); members already at ``train.total_steps`` are not trained
-  again.
+  again, and fresh members among resumed ones train as a population of their own.
 
 Not done yet (issue 12): the Hydra launcher (``hydra/launcher=population``, in
 hydra_plugins/) and its grouping of a sweep into populations; bf16 products; TD3 and SAC
@@ -103,17 +103,11 @@ def _get(tree: dict[str, Any], dotted: str) -> Any:
 
 def check_population(configs: Sequence[Config]) -> None:
     """Raise ``ConfigError("<key>: ...")`` naming the first key two members differ in that
-    is not one of :data:`MEMBER_KEYS`, or a key a population does not support; ``resume``
-    must be set for every member or for none."""
+    is not one of :data:`MEMBER_KEYS` (or ``resume``), or a key a population does not
+    support."""
     if not configs:
         raise ConfigError("configs: a population needs at least one member")
     trees = [to_primitive(c) for c in configs]
-    resumes = [bool(t.get("resume")) for t in trees]
-    if any(resumes) and not all(resumes):
-        i, j = resumes.index(True), resumes.index(False)
-        raise ConfigError(f"resume: member {i} resumes ({trees[i]['resume']}), member {j} "
-                          "does not; a population resumes all its members from the same "
-                          "step, or none")
     for i, tree in enumerate(trees):
         bad = [k for k in config_differences(trees[0], tree)
                if k not in MEMBER_KEYS and k != "resume"]
@@ -234,6 +228,12 @@ class PopulationTrainer:
             raise ValueError(f"run_dirs: one per config, got {len(run_dirs)} for "
                              f"{len(self.cfgs)} configs")
         check_population(self.cfgs)
+        resumes = [bool(c.resume) for c in self.cfgs]
+        if any(resumes) and not all(resumes):
+            i, j = resumes.index(True), resumes.index(False)
+            raise ConfigError(f"resume: member {i} resumes ({self.cfgs[i].resume}), member {j} "
+                              "does not; one population trains from one global step "
+                              "(train_population trains such members as two populations)")
         self.k = k = len(self.cfgs)
         self.run_dirs = [Path(d) for d in run_dirs]
         cfg = self.cfgs[0]
@@ -549,32 +549,40 @@ def train_population(configs: Sequence[Config], run_dirs: Sequence[str | Path],
     Args:
         configs: validated configs that differ only in :data:`MEMBER_KEYS` (and
             ``resume``): ``ConfigError`` naming the key otherwise.
-        run_dirs: one fresh run dir per member; or, when every member's ``resume`` is its
-            own run dir, the dirs to continue in (:func:`resume_checkpoints`).
+        run_dirs: one run dir per member: a fresh one, or, for a member whose ``resume``
+            is its own run dir, the one it continues in (:func:`resume_checkpoints`).
         impl: the batched update, ``"bmm"`` or ``"vmap"`` (egac/population/learner.py).
 
     Returns one entry per member, in order: its :class:`~egac.trainer.TrainResult`, or, for
     a member that went non-finite, the :class:`~egac.trainer.NonFiniteError` its solo run
     would have raised (prefixed with its run dir; returned, not raised, also when every
     member failed). Resumed members already at ``train.total_steps`` are not trained
-    again: their result is read from their last checkpoint and ``final_eval.csv``.
+    again: their result is read from their last checkpoint and ``final_eval.csv``. Fresh
+    and resumed members (a sweep re-run after some of its jobs had started) train as two
+    populations, one after the other: one population runs from one global step. A resume
+    that cannot work (:func:`resume_checkpoints`) raises before anything is written.
     """
     cfgs = [validate(c) for c in configs]
     dirs = [Path(d) for d in run_dirs]
     if len(dirs) != len(cfgs):
         raise ValueError(f"run_dirs: one per config, got {len(dirs)} for {len(cfgs)} configs")
     check_population(cfgs)
-    if not cfgs[0].resume:
-        return PopulationTrainer(cfgs, dirs, impl).train()
-    ckpts = resume_checkpoints(cfgs, dirs)
+    resumed = [k for k, c in enumerate(cfgs) if c.resume]
+    fresh = [k for k, c in enumerate(cfgs) if not c.resume]
+    results: list[TrainResult | NonFiniteError | None] = [None] * len(cfgs)
+    ckpts = resume_checkpoints([cfgs[k] for k in resumed], [dirs[k] for k in resumed]
+                               ) if resumed else []
     total = cfgs[0].train.total_steps
-    results: list[TrainResult | NonFiniteError | None] = [
-        _finished_result(d, c) if int(c["meta"]["global_step"]) >= total else None
-        for d, c in zip(dirs, ckpts, strict=True)]
-    todo = [k for k, r in enumerate(results) if r is None]
-    if todo:
-        trained = PopulationTrainer([cfgs[k] for k in todo], [dirs[k] for k in todo], impl,
-                                    [ckpts[k] for k in todo]).train()
-        for k, r in zip(todo, trained, strict=True):
-            results[k] = r
+    todo = []
+    for k, ckpt in zip(resumed, ckpts, strict=True):
+        if int(ckpt["meta"]["global_step"]) >= total:
+            results[k] = _finished_result(dirs[k], ckpt)
+        else:
+            todo.append((k, ckpt))
+    for group, checkpoints in ((fresh, None), ([k for k, _ in todo], [c for _, c in todo])):
+        if group:
+            trained = PopulationTrainer([cfgs[k] for k in group], [dirs[k] for k in group],
+                                        impl, checkpoints).train()
+            for k, r in zip(group, trained, strict=True):
+                results[k] = r
     return results  # type: ignore[return-value]
