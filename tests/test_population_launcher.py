@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +23,7 @@ SHORT = ("+experiment=smoke", "train.total_steps=300", "env.max_episode_steps=40
 
 def sweep(cwd: Path, out: str, *args: str, timeout: int = 300) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
+    # +experiment=smoke (in SHORT) after the test's +algo: groups compose in command order.
     return subprocess.run([sys.executable, "-m", "egac.train", "-m", *args, *SHORT,
                            f"hydra.sweep.dir={out}"],
                           cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
@@ -101,3 +104,49 @@ def test_plan_groups_by_everything_but_member_keys_and_splits_by_budget() -> Non
     assert [[j.idx for j in u.jobs] for u in units] == [[0, 1], [3]]
     units = plan(jobs[:2] + jobs[3:4], max_members=1, memory_budget_gb=None)
     assert [len(u.jobs) for u in units] == [1, 1, 1]
+
+
+def test_a_diverging_member_fails_its_job_and_the_others_finish(tmp_path: Path) -> None:
+    # progress_gain 1e39 is a finite float that overflows float32: that member's shaped
+    # rewards, then its losses, go non-finite (tests/test_population.py).
+    proc = sweep(tmp_path, "div", "+algo=egac", "algo.hrlp.mode=asymmetric",
+                 "algo.hrlp.progress_gain=1.0,1e39", "hydra/launcher=population")
+    assert proc.returncode != 0
+    assert "jobs 0, 1 as one population" in proc.stderr
+    assert "non-finite" in proc.stderr and "stopping the run" in proc.stderr
+    dirs = {p.name: p for p in (tmp_path / "div").iterdir() if p.is_dir()}
+    good = next(d for n, d in dirs.items() if "progress_gain=1.0," in n)
+    bad = next(d for n, d in dirs.items() if "progress_gain=1e+39" in n)
+    assert (good / "checkpoints" / "step_000000300.pt").exists()
+    assert (good / "final_eval.csv").exists()
+    assert not (bad / "checkpoints" / "step_000000300.pt").exists()
+
+
+def test_a_killed_population_sweep_resumes_when_run_again(tmp_path: Path) -> None:
+    grid = ("+algo=egac", "seed=0,1", "train.checkpoint_interval=100",
+            "hydra/launcher=population")
+    ref = sweep(tmp_path, "ref", *grid)
+    assert ref.returncode == 0, ref.stderr[-3000:]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
+    cmd = [sys.executable, "-m", "egac.train", "-m", *grid, *SHORT, "hydra.sweep.dir=cut"]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 240
+    while not list((tmp_path / "cut").glob("*/checkpoints/step_000000100.pt")):
+        assert proc.poll() is None, "the sweep ended before it could be killed"
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    again = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True,
+                           timeout=300)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "has checkpoints: resuming it" in again.stderr
+    a, b = analysis.load(tmp_path / "cut"), analysis.load(tmp_path / "ref")
+    keys = ["run", "step", "episode"]
+    ea, eb = (x.episodes.sort_values(keys, ignore_index=True) for x in (a, b))
+    cols = [*keys, "env", "length", "success"]
+    pd.testing.assert_frame_equal(ea[cols], eb[cols])
+    # A member killed before its first checkpoint starts again, and may then train in a
+    # population of its own (or solo): the same run to rounding.
+    np.testing.assert_allclose(ea["return"], eb["return"], rtol=1e-4, atol=1e-4)

@@ -40,7 +40,7 @@ from hydra.core.utils import JobReturn, JobStatus, configure_log, filter_overrid
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
-from egac.checkpoint import checkpoints_newest_first
+from egac.checkpoint import CheckpointError, checkpoints_newest_first
 from egac.checks import ConfigError
 from egac.config import Config, resolve_threads, to_primitive, validate
 from egac.population.learner import POPULATION_ALGOS
@@ -213,14 +213,30 @@ def prepare(job: Job) -> None:
                 f"resume: a population member resumes in its own run dir ({run_dir}), got "
                 f"{resume}; resume that run as a solo run (python -m egac.train resume=...)")
         if resume is None and (run_dir / "episodes.csv").exists():
-            raise FileExistsError(
-                f"{run_dir} already holds another run's results (episodes.csv without "
-                f"checkpoints); choose a new hydra.sweep.dir")
+            set_aside(job)
         job.typed = validate(job.task_cfg)
         check_writable(run_dir)
     except (ConfigError, FileExistsError, RunDirError) as e:
         job.error = e
         log.error("job %d (%s): %s", job.idx, " ".join(filter_overrides(job.overrides)), e)
+
+
+def set_aside(job: Job) -> Path:
+    """Move what a job killed before its first checkpoint left in its run dir (episodes,
+    events, log) to ``<sweep dir>/.partial/<time>/<run name>/``, its ``episodes.csv``
+    renamed ``episodes.csv.partial`` so that egac.analysis does not read it as a run: the
+    job starts again from scratch, and nothing of the killed one is deleted."""
+    sweep_dir = Path(str(OmegaConf.select(job.config, "hydra.sweep.dir"))).absolute()
+    dest = sweep_dir / ".partial" / time.strftime("%Y%m%d-%H%M%S") / job.run_dir.name
+    dest.mkdir(parents=True, exist_ok=True)
+    for item in list(job.run_dir.iterdir()):
+        if item.name == ".hydra":
+            continue
+        name = "episodes.csv.partial" if item.name == "episodes.csv" else item.name
+        item.rename(dest / name)
+    log.warning("job %d: %s holds a run killed before its first checkpoint; it starts "
+                "again, and what the killed run wrote is in %s", job.idx, job.run_dir, dest)
+    return dest
 
 
 def _job_return(job: Job, value: Any, failed: bool) -> JobReturn:
@@ -292,7 +308,15 @@ def train_unit(unit: Unit, impl: str, threads: int) -> list[JobReturn]:
         for job in jobs:
             log.info("  member %d: job %d, %s", jobs.index(job), job.idx, job.run_dir)
         t0 = time.perf_counter()
-        results = train_population(configs, [j.run_dir for j in jobs], impl)  # type: ignore[arg-type]
+        try:
+            results: list[Any] = train_population(
+                configs, [j.run_dir for j in jobs], impl)  # type: ignore[arg-type]
+        except (ConfigError, CheckpointError, FileExistsError, RunDirError) as e:
+            # Refused before any training (a resume without a common checkpoint step, say):
+            # every job of this population fails with the message; other units go on.
+            log.error("population of jobs %s refused: %s",
+                      ", ".join(str(j.idx) for j in jobs), e)
+            results = [e] * len(jobs)
         log.info("population of %d members done in %.1f s", len(jobs), time.perf_counter() - t0)
     out = []
     for job, result in zip(jobs, results, strict=True):
