@@ -35,7 +35,15 @@ import torch
 from torch import Tensor, nn
 from torch.func import functional_call, grad_and_value
 
-from egac.algos.functional import Adam, Step, adam_step, detached, mode
+from egac.algos.functional import (
+    PRECISIONS,
+    Adam,
+    Step,
+    adam_step,
+    detached,
+    in_precision,
+    mode,
+)
 from egac.buffer import Batch
 from egac.checks import check, check_finite
 from egac.generators import load_generator_state
@@ -135,6 +143,12 @@ class OffPolicyConfig:
     as ``torch.compile(mode="reduce-overhead")``), replayed at each update with one launch:
     the optimiser state is marked as static addresses. Ignored on the CPU and without
     ``compile``."""
+    precision: str = "fp32"
+    """Dtype of the update's matrix products: ``fp32``, or ``bf16`` (mixed precision: the
+    networks' forward and backward passes inside the update under ``torch.autocast`` to
+    bfloat16, several times the fp32 product rate on CPUs with AMX and on GPUs; master
+    weights, Adam's state, the targets' weights, the TD target and the losses stay float32,
+    egac/algos/functional.py). Acting stays float32 either way."""
 
     def validate(self, prefix: str = "algo") -> None:
         """Raise ``ConfigError("<prefix>.<key>: ...")`` for the first bad value."""
@@ -162,6 +176,8 @@ class OffPolicyConfig:
         check_widths(self.critic_state_hidden, f"{prefix}.critic_state_hidden")
         check_widths(self.critic_action_hidden, f"{prefix}.critic_action_hidden")
         check_widths(self.critic_joint_hidden, f"{prefix}.critic_joint_hidden", min_layers=1)
+        check(self.precision in PRECISIONS, f"{prefix}.precision",
+              f"must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
 
 
 @contextmanager
@@ -253,6 +269,7 @@ class OffPolicyLearner(Learner):
         self.generator.manual_seed(seed)
         self._learning_starts = cfg.learning_starts
         self._gamma, self._tau = cfg.gamma, cfg.tau
+        self.precision = cfg.precision
         cuda_graphs = cfg.cuda_graphs and cfg.compile and self.device.type == "cuda"
         if cuda_graphs:
             # Mutated inputs must keep their addresses for a graph to be replayed; the
@@ -321,11 +338,17 @@ class OffPolicyLearner(Learner):
     def as_function(self, net: str, params: dict[str, Tensor] | None = None
                     ) -> Callable[..., Any]:
         """Network ``net`` as a function of ``params`` (default: its current values,
-        detached), for losses inside the pure update."""
+        detached), for losses inside the pure update, in ``algo.precision`` (:meth:`mixed`)."""
         module = self.networks[net]
         if params is None:
             params = detached(self.param_names[net], getattr(self, f"{net}_opt").params)
-        return lambda *inputs: functional_call(module, params, inputs)
+        return self.mixed(lambda *inputs: functional_call(module, params, inputs))
+
+    def mixed(self, fn: Callable[..., Any]) -> Callable[..., Any]:
+        """A network call ``fn`` of the update in ``algo.precision``: under bf16 autocast,
+        its outputs cast to float32 (:func:`~egac.algos.functional.in_precision`); ``fn``
+        itself in fp32. Every network the update calls, online or target, goes through it."""
+        return in_precision(fn, self.precision, self.device)
 
     def gradient_step(self, net: str, loss: Callable[[Callable[..., Any]], Tensor]) -> Tensor:
         """One Adam step of network ``net`` on ``loss(f)``, ``f`` the network as a function

@@ -21,14 +21,22 @@ drawn outside the update from the learners' generators in a fixed order; dropout
 with ``fallback_random`` when compiled, i.e. from the global RNG as eager mode draws it).
 Compiled kernels reorder floating-point sums, so compiled and uncompiled agree to rounding
 (about 1e-7 per update), not bit for bit.
+
+Mixed precision (``algo.precision=bf16``, :func:`autocast` and :func:`in_precision`): the
+networks' calls inside the update run under ``torch.autocast`` to bfloat16, so their matrix
+products, forward and backward, run in bf16 (on CPUs with AMX several times the fp32 rate);
+each network's outputs are cast back to float32 at its boundary, so the TD target, the
+losses, the gradients of the float32 master weights, Adam's state and the Polyak step are
+float32 arithmetic as in fp32. With ``fp32`` the update's code is exactly the fp32 code.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 from torch import Tensor
@@ -38,6 +46,46 @@ log = logging.getLogger(__name__)
 
 COMPILE_OPTIONS = {"fallback_random": True}
 """Inductor options: random ops (dropout) through aten, drawing what eager mode draws."""
+
+PRECISIONS = ("fp32", "bf16")
+"""Values of ``algo.precision``: the dtype of the update's matrix products."""
+
+Fn = TypeVar("Fn", bound=Callable[..., Any])
+
+
+def autocast(precision: str, device: torch.device | str
+             ) -> contextlib.AbstractContextManager[Any]:
+    """The context in which a network call of the update computes in ``precision``.
+
+    ``bf16``: ``torch.autocast`` to bfloat16 on ``device``'s type (cpu, cuda): matrix
+    products (``linear``, ``addmm``, ``bmm`` ...) cast their inputs to bf16 and accumulate
+    in float32, their backward runs in bf16, and gradients reach float32 leaves as float32.
+    ``fp32``: a ``nullcontext``. Cast what the block returns to float32 before loss
+    arithmetic (:func:`in_precision` does both).
+    """
+    if precision == "fp32":
+        return contextlib.nullcontext()
+    if precision == "bf16":
+        return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)
+    raise ValueError(f"precision: must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+
+
+def in_precision(fn: Fn, precision: str, device: torch.device | str) -> Fn:
+    """``fn`` (a network call) under :func:`autocast`, its floating outputs cast to float32.
+
+    ``fp32`` returns ``fn`` itself, so fp32 updates run the very code they ran before.
+    """
+    if precision == "fp32":
+        return fn
+    autocast(precision, device)  # refuses an unknown precision now, not at the first call
+
+    def mixed(*args: Any, **kwargs: Any) -> Any:
+        with autocast(precision, device):
+            out = fn(*args, **kwargs)
+        return tree_map(lambda x: x.float() if isinstance(x, Tensor) and x.is_floating_point()
+                        else x, out)
+
+    return mixed  # type: ignore[return-value]
 
 
 class Adam:

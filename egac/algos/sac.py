@@ -174,7 +174,8 @@ class SAC(OffPolicyLearner):
         (egac/algos/functional.py), in Stable-Baselines3's order.
 
         π(s) is evaluated once, before the critic step: its vector-Jacobian product
-        carries the actor loss's gradient back after the critic step.
+        carries the actor loss's gradient back after the critic step. Every network call
+        goes through :meth:`mixed` (``algo.precision``).
         """
         actor_state = self.actor_opt.tensors()
         batch = Batch(obs, action, reward, next_obs, terminated)
@@ -182,7 +183,7 @@ class SAC(OffPolicyLearner):
         aparams = detached(a_names, actor_state[0])
 
         def policy(ap: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-            return functional_call(self.actor, ap, (obs,), {"eps": eps_pi})
+            return self.mixed(functional_call)(self.actor, ap, (obs,), {"eps": eps_pi})
 
         (action_pi, log_prob_raw), policy_vjp = vjp(policy, aparams)
         log_prob_pi = log_prob_raw + self._log_scale
@@ -198,10 +199,10 @@ class SAC(OffPolicyLearner):
 
         with torch.no_grad():
             q_target = compute_q_target(
-                lambda o, generator, eps: functional_call(self.actor, aparams, (o,),
-                                                          {"eps": eps}),
-                self.critic_target, batch, self._gamma, ent_coef, self._log_scale, None,
-                eps_next)
+                self.mixed(lambda o, generator, eps: functional_call(self.actor, aparams, (o,),
+                                                                     {"eps": eps})),
+                self.mixed(self.critic_target), batch, self._gamma, ent_coef,
+                self._log_scale, None, eps_next)
 
         value_q = self.gradient_step("critic", lambda q: compute_loss_q(q, batch, q_target))
         critic = self.as_function("critic")  # as it is after its step

@@ -265,11 +265,13 @@ class TD3(OffPolicyLearner):
 
         ∇ by ``torch.func`` over ``functional_call`` of the online networks, Adam by
         :func:`~egac.algos.functional.adam_step`; ``actor_step`` (a Python bool: one graph
-        each way) says whether the actor and the targets step too.
+        each way) says whether the actor and the targets step too. Every network call goes
+        through :meth:`mixed` (``algo.precision``).
         """
         batch = Batch(obs, action, reward, next_obs, terminated)
-        q_target = compute_q_target(self.actor_target, self.critic_target, batch, self._gamma,
-                                    smoothing, self._smoothing_clip, self.action_bound)
+        q_target = compute_q_target(self.mixed(self.actor_target), self.mixed(self.critic_target),
+                                    batch, self._gamma, smoothing, self._smoothing_clip,
+                                    self.action_bound)
         loss_q = self.gradient_step("critic", lambda q: compute_loss_q(q, batch, q_target))
         if not actor_step:
             return {"critic_loss": loss_q}
@@ -285,7 +287,7 @@ class TD3(OffPolicyLearner):
             return self.as_function("critic")
         current = detached(self.param_names["critic"], self.critic_opt.params)
         q1 = {n.removeprefix("q1."): p for n, p in current.items() if n.startswith("q1.")}
-        return lambda obs, action: functional_call(self.critic.q1, q1, (obs, action))
+        return self.mixed(lambda obs, action: functional_call(self.critic.q1, q1, (obs, action)))
 
     # -------------------------------------------------------------------------- checkpoint
     def state_dict(self) -> dict[str, Any]:
