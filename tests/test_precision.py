@@ -1,0 +1,183 @@
+"""``algo.precision=bf16``: the update's matrix products in bfloat16, its state in float32.
+
+With bf16 every network call inside the update runs under ``torch.autocast`` and hands
+float32 outputs back (egac/algos/functional.py), so what the learner keeps — parameters,
+targets, Adam's moments, the losses it reports — is float32, and each update is the fp32
+update up to bfloat16 rounding of the products' inputs. fp32 itself is pinned bit for bit
+by tests/test_reference.py and tests/test_functional.py.
+
+Tolerance against fp32. bfloat16 keeps 8 significant bits, a relative rounding of at most
+2⁻⁹ ≈ 2e-3 per product input; the products accumulate in float32 and the losses average
+over the batch, so the roundings partly cancel. Measured over these four updates: the
+losses of bf16 and fp32 differ by at most 1.4e-3 relative where they are of order one
+(critic losses, SAC's entropy loss) and by at most 7e-4 absolute where they sit near zero
+(actor losses, means of Q over the batch). The tests allow 1e-2 relative plus 2e-3
+absolute: several times the measured gap, and still below what a product left in a
+wrong dtype or a loss computed from an unconverted bf16 value would be off by on these
+batches (tens of percent).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+from test_functional import batch, make, run
+from torch._dynamo.backends.common import aot_autograd
+from torch.utils._python_dispatch import TorchDispatchMode
+
+from egac.algos.functional import autocast, in_precision
+from egac.algos.guide import ARCConfig
+from egac.checkpoint import load_checkpoint
+from egac.compose import compose_config
+from egac.config import ConfigError
+from egac.trainer import Trainer, float_tensors
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
+
+PRODUCTS = (torch.ops.aten.mm.default, torch.ops.aten.addmm.default,
+            torch.ops.aten.bmm.default)
+"""What ``nn.Linear`` and its backward become: every matrix product of an update."""
+
+ALGOS = [
+    pytest.param("ddpg", {}, id="ddpg"),
+    pytest.param("td3", {}, id="td3"),  # delay 2: updates with and without the actor step
+    pytest.param("sac", {}, id="sac"),
+    pytest.param("egac", {"arc": ARCConfig(eta_cap=0.5, cutoff_step=1000)}, id="egac-guided"),
+]
+STEPS = [100] * 4
+RTOL, ATOL = 1e-2, 2e-3  # module doc
+
+
+class ProductDtypes(TorchDispatchMode):
+    """Records the dtypes of every matrix product's tensor operands while it is active."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.dtypes: list[tuple[torch.dtype, ...]] = []
+
+    def __torch_dispatch__(self, func: Any, types: Any, args: Any = (),
+                           kwargs: Any = None) -> Any:
+        if func in PRODUCTS:
+            self.dtypes.append(tuple(a.dtype for a in args if isinstance(a, torch.Tensor)))
+        return func(*args, **(kwargs or {}))
+
+
+def learner_state(learner: Any) -> list[tuple[str, torch.Tensor]]:
+    """Every floating tensor of the learner's checkpoint state, by dotted name."""
+    return float_tensors(learner.state_dict())
+
+
+@pytest.mark.parametrize(("algo", "kw"), ALGOS)
+def test_bf16_update_multiplies_in_bf16_and_keeps_its_state_in_float32(
+        algo: str, kw: dict[str, Any]) -> None:
+    fp32 = run(make(algo, False, **kw), STEPS)
+    learner = make(algo, False, precision="bf16", **kw)
+    with ProductDtypes() as seen:
+        bf16 = run(learner, STEPS)
+    # Forward and backward, online and target networks: no product left in float32.
+    assert len(seen.dtypes) > 20
+    assert {d for ds in seen.dtypes for d in ds} == {torch.bfloat16}
+    # Master weights, targets, Adam's moments (and SAC's log α): float32.
+    names = [name for name, _ in learner_state(learner)]
+    assert any("exp_avg_sq" in n for n in names) and any("target" in n for n in names)
+    for name, t in learner_state(learner):
+        assert t.dtype == torch.float32, name
+    differs = False
+    for i, (a, b) in enumerate(zip(fp32, bf16, strict=True)):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert b[k].dtype == torch.float32 and b[k].shape == (), k
+            torch.testing.assert_close(b[k], a[k], rtol=RTOL, atol=ATOL,
+                                       msg=f"update {i}: {k}")
+            differs |= not torch.equal(a[k], b[k])
+    assert differs, "bf16 gave fp32's losses bit for bit: its products did not run in bf16"
+
+
+@pytest.mark.parametrize(("algo", "kw"), ALGOS)
+def test_the_graph_torch_compile_captures_keeps_the_bf16_products(
+        algo: str, kw: dict[str, Any]) -> None:
+    # The aten graph that AOTAutograd hands to inductor (forward and backward of every
+    # loss, traced by torch.func inside the one graph): its products take bf16 operands.
+    made = make(algo, False, precision="bf16", **kw)
+    learner = getattr(made, "ddpg", made)  # Eg-ac's update is its DDPG's
+    dtypes: list[torch.dtype] = []
+
+    def record(gm: torch.fx.GraphModule, example_inputs: Any) -> Any:
+        for node in gm.graph.nodes:
+            if node.op == "call_function" and node.target in PRODUCTS:
+                dtypes.extend(a.meta["val"].dtype for a in node.args
+                              if isinstance(a, torch.fx.Node))
+        return gm.forward
+
+    update = torch.compile(learner._update, backend=aot_autograd(fw_compiler=record),
+                           fullgraph=True, dynamic=False)
+    for i in range(2):  # TD3: the critic-only graph, then the one with the actor step
+        out = update(*learner.update_args(batch(i), 100))
+        assert all(v.dtype == torch.float32 for v in out.values())
+    assert len(dtypes) > 20 and set(dtypes) == {torch.bfloat16}
+
+
+def test_compiled_bf16_update_matches_the_uncompiled_one() -> None:
+    # Eg-ac with its guide on: DDPG's update with the actor loss through the blend.
+    # Inductor fuses and reorders the bf16 work around the products (where eager rounds
+    # every op's result to bf16, a fused kernel need not), so compiled and uncompiled bf16
+    # agree to bf16 rounding, not to fp32's 1e-7.
+    kw = {"arc": ARCConfig(eta_cap=0.5, cutoff_step=1000)}
+    plain, compiled = make("egac", False, precision="bf16", **kw), make(
+        "egac", True, precision="bf16", **kw)
+    m_plain, m_compiled = run(plain, STEPS), run(compiled, STEPS)
+    assert compiled.compile_seconds is not None, "the compiled update fell back to eager"
+    for i, (a, b) in enumerate(zip(m_plain, m_compiled, strict=True)):
+        for k in a:
+            assert b[k].dtype == torch.float32
+            torch.testing.assert_close(b[k], a[k], rtol=RTOL, atol=ATOL,
+                                       msg=f"update {i}: {k}")
+    for name, t in learner_state(compiled):
+        assert t.dtype == torch.float32, name
+
+
+def test_the_autocast_helper_is_bf16_inside_and_float32_outside() -> None:
+    # The helper the population learner calls around its batched losses.
+    layer = torch.nn.Linear(4, 3)
+    x = torch.randn(2, 4)
+    with autocast("bf16", torch.device("cpu")):
+        assert layer(x).dtype == torch.bfloat16
+    with autocast("fp32", "cpu"):
+        assert layer(x).dtype == torch.float32
+    mixed = in_precision(layer, "bf16", "cpu")
+    out = mixed(x)
+    assert out.dtype == torch.float32
+    assert not torch.equal(out, layer(x))  # computed in bf16, then converted
+    assert in_precision(layer, "fp32", "cpu") is layer  # fp32: the very same call
+    with pytest.raises(ValueError, match="precision: must be one of fp32, bf16, got 'fp16'"):
+        in_precision(layer, "fp16", "cpu")
+
+
+def test_a_bad_precision_is_refused_in_one_line_naming_the_key() -> None:
+    with pytest.raises(ConfigError) as err:
+        compose_config(["+algo=egac", "algo.precision=fp16"])
+    assert str(err.value) == "algo.precision: must be one of fp32, bf16, got 'fp16'"
+
+
+TINY = ["+algo=ddpg", "device=cpu", "threads=1", "train.progress_bar=false",
+        "train.log_interval=50", "train.checkpoint_interval=100", "train.final_eval_episodes=0",
+        "env.max_episode_steps=40", "algo.actor_hidden=[32,32]", "algo.critic_state_hidden=[32]",
+        "algo.critic_action_hidden=[32]", "algo.critic_joint_hidden=[32]",
+        "algo.batch_size=32", "algo.learning_starts=64", "algo.buffer_size=1000",
+        "algo.compile=false", "algo.precision=bf16"]
+
+
+def test_a_bf16_checkpoint_records_its_precision_and_resumes_exactly(tmp_path: Path) -> None:
+    full = Trainer(compose_config([*TINY, "train.total_steps=200"]), tmp_path / "a").train()
+    mid = tmp_path / "a" / "checkpoints" / "step_000000100.pt"
+    assert load_checkpoint(mid)["config"]["algo"]["precision"] == "bf16"
+    resumed = Trainer(compose_config([*TINY, "train.total_steps=200", f"resume={mid}"]),
+                      tmp_path / "b").train()
+    end_a = dict(float_tensors(load_checkpoint(full.last_checkpoint)["state"]["learner"]))
+    end_b = dict(float_tensors(load_checkpoint(resumed.last_checkpoint)["state"]["learner"]))
+    assert end_a.keys() == end_b.keys()
+    for k, v in end_a.items():
+        assert v.dtype == torch.float32 and torch.equal(v, end_b[k]), k
