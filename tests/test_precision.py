@@ -25,6 +25,7 @@ from typing import Any
 import pytest
 import torch
 from test_functional import batch, make, run
+from test_learning import assert_learned, train_and_compare
 from torch._dynamo.backends.common import aot_autograd
 from torch.utils._python_dispatch import TorchDispatchMode
 
@@ -181,3 +182,13 @@ def test_a_bf16_checkpoint_records_its_precision_and_resumes_exactly(tmp_path: P
     assert end_a.keys() == end_b.keys()
     for k, v in end_a.items():
         assert v.dtype == torch.float32 and torch.equal(v, end_b[k]), k
+
+
+def test_bf16_ddpg_learns_to_reach_the_drifting_target(tmp_path: Path) -> None:
+    # tests/test_learning.py's DDPG run and bar, in bf16. Measured at seed 0: success 0.86
+    # and final error 4.9 cm (fp32: 0.89, 4.9 cm; random: 0.11, 31 cm); 2000 steps reached
+    # 0.53, too close to the bar. Uncompiled, as there: eager bf16 is no faster than fp32,
+    # but the arithmetic is the compiled update's to bf16 rounding (tests above).
+    trained, random = train_and_compare("ddpg", tmp_path, "seed=0", "train.total_steps=3000",
+                                        "algo.compile=false", "algo.precision=bf16")
+    assert_learned(trained, random)
