@@ -13,6 +13,7 @@ gymnasium adapter (``gymnasium.make("egac/ARA-v0")``, the same env config) with
     python benchmarks/bench_train.py --num-envs 1,8 --utd 1,0.25 --libraries egac
     python benchmarks/bench_train.py --threshold-pairs 1:1,4:1,4:0.25 --threshold-algos ddpg
     python benchmarks/bench_train.py --set env.substeps=5           # any egac override
+    python benchmarks/bench_train.py --libraries egac --algos ddpg --precision fp32,bf16
 
 Network shapes. egac's critic is split as in the paper's Fig. 5 (state 9-256-256 and
 action 3-256-256 branches, joined by 512-256-1), about twice the FLOPs of SB3's flat
@@ -48,7 +49,9 @@ How it measures:
   timed in the same process before and after the run (median of chunks), ``floor_ms`` =
   ``update_mflop`` / ``gemm_gflops`` and ``x_floor`` = ``update_call_ms`` / ``floor_ms``.
   ``gemm_ms`` times the update's own list of products (its shapes, one after the other):
-  the floor that small, skinny products actually reach.
+  the floor that small, skinny products actually reach. Both are timed in the row's
+  ``precision``: a bf16 row's floor is its products at the bf16 rate (AMX where the CPU
+  has it).
 - ``act1_us``: one acting step of the trained policy for one env after the run
   (``learner.act(obs, step, explore=False)`` on a (1, 9) tensor for egac — what a
   deployed controller runs, Fig. 20 —, ``model.predict`` for SB3, numpy in and out),
@@ -78,6 +81,9 @@ How it measures:
   (``algo.compile=true``, the library default, egac/algos/functional.py) and uncompiled
   (``eager``: the same function run as is), side by side; ``update_compile_s`` is the first
   compiled update's wall time.
+- ``--precision fp32,bf16`` (default fp32): egac rows with ``algo.precision`` at each value
+  (bf16: the update's products in bfloat16, its state in float32), the ``prec`` column;
+  SB3 rows are fp32.
 
 Timings on a shared machine are noisy: compare records of one run, read ``loadavg`` and
 ``gemm_gflops`` (which falls when other processes share the core) before comparing runs,
@@ -106,6 +112,8 @@ from egac.flops import critic_layers, critic_shape, gemm_flops, shape, update_ge
 from egac.profiling import Timer, gemm_list_ms, gemm_rate, median_chunks, steady_state
 
 LIBRARIES = ("egac", "sb3")
+PRECISIONS = ("fp32", "bf16")
+"""``algo.precision`` values (egac/algos/functional.py, ``PRECISIONS``)."""
 ALGOS = ("ddpg", "td3", "sac", "egac")
 SB3_ALGOS = ("ddpg", "td3", "sac")
 VARIANTS: dict[str, tuple[str, ...]] = {
@@ -159,6 +167,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--updates", type=_names, default=["compiled", "eager"],
                    help="egac update paths: compiled (algo.compile=true, the default) and/or "
                         "eager (algo.compile=false: the same update, uncompiled)")
+    p.add_argument("--precision", type=_names, default=["fp32"],
+                   help="egac: algo.precision values, comma-separated: fp32 and/or bf16 "
+                        "(the update's products in bfloat16; default fp32)")
     p.add_argument("--num-envs", type=_ints, default=[1], help="egac: envs per learner")
     p.add_argument("--utd", type=_floats, default=[1.0],
                    help="egac: updates per env step (train.updates_per_step)")
@@ -209,6 +220,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     for name, given, allowed in (("--libraries", args.libraries, LIBRARIES),
                                  ("--algos", args.algos, ALGOS),
                                  ("--threshold-algos", args.threshold_algos, ALGOS),
+                                 ("--precision", args.precision, PRECISIONS),
                                  ("--variants", args.variants, tuple(VARIANTS)),
                                  ("--threshold-variant", [args.threshold_variant],
                                   tuple(VARIANTS))):
@@ -247,6 +259,7 @@ def compose_config(spec: dict[str, Any], total_steps: int) -> Any:
         f"env.compile={str(spec['env_compile']).lower()}",
         f"algo.compile={str(spec.get('update', 'compiled') == 'compiled').lower()}",
         f"algo.batch_size={spec['batch_size']}",
+        f"algo.precision={spec.get('precision', 'fp32')}",
         *([f"algo.learning_starts={spec['learning_starts']}"]
           if spec.get("learning_starts") is not None else []),
         *spec.get("set", ()),
@@ -275,20 +288,47 @@ def _egac_shapes(cfg: Any, obs_dim: int, act_dim: int) -> tuple[dict, list[int],
         a.critic_joint_hidden, twin)
 
 
+def gemm_rate_in(precision: str, batch: int, width: int = 256) -> float:
+    """:func:`egac.profiling.gemm_rate` with the operands in ``precision``."""
+    if precision == "fp32":
+        return gemm_rate(batch, width)
+    import torch
+
+    x, w = (torch.randn(*s, dtype=torch.bfloat16) for s in ((batch, width), (width, width)))
+    return 2 * batch * width * width / median_chunks(lambda: torch.mm(x, w), 200, 5) / 1e9
+
+
+def gemm_list_ms_in(precision: str, gemms: Sequence[Any]) -> float:
+    """:func:`egac.profiling.gemm_list_ms` with the operands in ``precision``."""
+    if precision == "fp32":
+        return gemm_list_ms(gemms)
+    import torch
+
+    ops = [(torch.randn(m, k, dtype=torch.bfloat16), torch.randn(k, n, dtype=torch.bfloat16))
+           for m, k, n in gemms]
+
+    def run() -> None:
+        for a, b in ops:
+            torch.mm(a, b)
+
+    return 1e3 * median_chunks(run, 10, 9)
+
+
 def per_update(algo: str, delay: int, update_s: list[float], obs_dim: int, act_dim: int,
-               actor_hidden: list[int], critic: dict, batch: int
+               actor_hidden: list[int], critic: dict, batch: int, precision: str = "fp32"
                ) -> tuple[float, float, float]:
-    """``(update_call_ms, flops, gemm_ms)`` of one update. TD3 alternates updates with and
-    without the actor step: its figures are the means over a cycle of ``delay`` updates
-    (the median call would time one kind only)."""
+    """``(update_call_ms, flops, gemm_ms)`` of one update, its products timed in
+    ``precision``. TD3 alternates updates with and without the actor step: its figures are
+    the means over a cycle of ``delay`` updates (the median call would time one kind only)."""
     full = update_gemms(algo, obs_dim, act_dim, actor_hidden, critic, batch)
     if algo != "td3":
-        return 1e3 * statistics.median(update_s), gemm_flops(full), gemm_list_ms(full)
+        return (1e3 * statistics.median(update_s), gemm_flops(full),
+                gemm_list_ms_in(precision, full))
     part = update_gemms(algo, obs_dim, act_dim, actor_hidden, critic, batch, actor_step=False)
     w = 1.0 / delay
     return (1e3 * statistics.fmean(update_s),
             w * gemm_flops(full) + (1 - w) * gemm_flops(part),
-            w * gemm_list_ms(full) + (1 - w) * gemm_list_ms(part))
+            w * gemm_list_ms_in(precision, full) + (1 - w) * gemm_list_ms_in(precision, part))
 
 
 def measure_egac(spec: dict[str, Any]) -> dict[str, Any]:
@@ -303,7 +343,8 @@ def measure_egac(spec: dict[str, Any]) -> dict[str, Any]:
     timed = max(math.ceil(spec["steps"] / n), repeats)
     iters = pre + int(spec["warmup"]) + timed + 1
     cfg = compose_config(spec, iters * n)
-    rate_before = gemm_rate(cfg.algo.batch_size)
+    precision = cfg.algo.precision
+    rate_before = gemm_rate_in(precision, cfg.algo.batch_size)
     with tempfile.TemporaryDirectory() as run_dir:
         tr = Trainer(cfg, run_dir)
         env, learner, buffer = tr.env, tr.learner, tr.buffer
@@ -319,17 +360,17 @@ def measure_egac(spec: dict[str, Any]) -> dict[str, Any]:
         step = tr.global_step
         act1_s = median_chunks(lambda: learner.act(obs1, step, explore=False), 200, repeats)
         act1_explore_s = median_chunks(lambda: learner.act(obs1, step), 200, repeats)
-    rate_after = gemm_rate(cfg.algo.batch_size)
+    rate_after = gemm_rate_in(precision, cfg.algo.batch_size)
     rate = statistics.median([rate_before, rate_after])
     critic, actor_hidden, actor_s, critic_s = _egac_shapes(cfg, env.obs_dim, env.act_dim)
     update_call_ms, flops, gemm_ms = per_update(
         cfg.algo.name, getattr(cfg.algo, "policy_delay", 1), updates, env.obs_dim,
-        env.act_dim, actor_hidden, critic, cfg.algo.batch_size)
+        env.act_dim, actor_hidden, critic, cfg.algo.batch_size, precision)
     rec["buffer_ms"] = rec.pop("buffer_add_ms") + rec.pop("buffer_sample_ms")
     floor_ms = flops / (rate * 1e9) * 1e3
     rec.update(
         library="egac", algo=spec["algo"], variant=spec.get("variant", "paper"),
-        update=spec.get("update", "compiled"),
+        update=spec.get("update", "compiled"), precision=precision,
         update_compile_s=getattr(learner, "compile_seconds", None),
         num_envs=n, utd=float(spec["utd"]), batch_size=cfg.algo.batch_size,
         learning_starts=cfg.algo.learning_starts, env_compile=bool(spec["env_compile"]),
@@ -392,7 +433,7 @@ def measure_threshold(spec: dict[str, Any]) -> dict[str, Any]:
         "final_success_rate": hit.get("success", final), "episodes": episodes,
         "max_steps": int(spec["max_steps"]), "env_compile": bool(spec["env_compile"]),
         "batch_size": cfg.algo.batch_size, "learning_starts": cfg.algo.learning_starts,
-        "overrides": list(spec.get("set", ())),
+        "precision": cfg.algo.precision, "overrides": list(spec.get("set", ())),
     }
 
 
@@ -489,7 +530,7 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
 # ------------------------------------------------------------------------ running
 def _base(spec: dict[str, Any]) -> dict[str, Any]:
     """The identifying fields of a spec, for records that carry no measurement."""
-    keys = ("library", "algo", "variant", "update", "num_envs", "utd", "kind")
+    keys = ("library", "algo", "variant", "update", "precision", "num_envs", "utd", "kind")
     return {k: spec.get(k) for k in keys}
 
 
@@ -509,24 +550,25 @@ def make_specs(args: argparse.Namespace) -> list[dict[str, Any]]:
             for variant in args.variants:
                 if algo in ("sac", "td3") and variant == "nodrop":
                     continue  # dropout is 0 already: the same run as "paper"
-                for update, n, utd in itertools.product(args.updates, args.num_envs, args.utd):
+                for update, prec, n, utd in itertools.product(
+                        args.updates, args.precision, args.num_envs, args.utd):
                     specs.append({**common, "library": "egac", "algo": algo,
-                                  "variant": variant, "update": update, "num_envs": n,
-                                  "utd": utd})
+                                  "variant": variant, "update": update, "precision": prec,
+                                  "num_envs": n, "utd": utd})
     if "sb3" in args.libraries:
         for algo in (a for a in args.algos if a in SB3_ALGOS):
             specs.append({**common, "library": "sb3", "algo": algo, "variant": "sb3",
-                          "update": "-",
+                          "update": "-", "precision": "fp32",
                           "num_envs": 1, "utd": 1.0, "sb3_net_arch": args.sb3_net_arch})
     for algo in args.threshold_algos if args.threshold_pairs else ():
-        for n, utd in args.threshold_pairs:
+        for (n, utd), prec in itertools.product(args.threshold_pairs, args.precision):
             # egac's own warm-up (algo.learning_starts, 1000), not the throughput rows'
             # --learning-starts: with the paper's 100 DDPG heads away from the target
             # (README "Learning on the ARA task") and the table would time a failure.
             specs.append({**common, "kind": "threshold", "library": "egac", "algo": algo,
                           "learning_starts": args.threshold_learning_starts,
                           "variant": args.threshold_variant, "update": "compiled",
-                          "num_envs": n, "utd": utd,
+                          "precision": prec, "num_envs": n, "utd": utd,
                           "success_rate": args.success_rate, "min_episodes": args.min_episodes,
                           "max_steps": args.max_steps})
     return specs
@@ -538,7 +580,8 @@ def _fmt(x: Any, spec: str, width: int) -> str:
 
 
 def format_table(records: list[dict[str, Any]]) -> str:
-    head = (f"{'library':<7} {'algo':<5} {'variant':<7} {'update':<8} {'n':>3} {'utd':>5} "
+    head = (f"{'library':<7} {'algo':<5} {'variant':<7} {'update':<8} {'prec':<4} {'n':>3} "
+            f"{'utd':>5} "
             f"{'steps/s':>8} "
             f"{'(worst-best)':>13} {'env':>6} {'act':>6} {'buf':>6} {'update':>7} "
             f"{'other':>6} {'upd/call':>8} {'floor':>6} {'x_floor':>7} {'gemm':>6} "
@@ -547,7 +590,8 @@ def format_table(records: list[dict[str, Any]]) -> str:
     tput = [r for r in records if r.get("kind", "throughput") == "throughput"]
     for r in tput:
         ident = (f"{r['library']:<7} {r['algo']:<5} {r['variant']:<7} "
-                 f"{r.get('update', '-'):<8} {r['num_envs']:>3} {r['utd']:>5.2g}")
+                 f"{r.get('update', '-'):<8} {r.get('precision', 'fp32'):<4} "
+                 f"{r['num_envs']:>3} {r['utd']:>5.2g}")
         if r.get("absent"):
             lines.append(f"{ident}  absent: {r['absent']}")
             continue
@@ -568,21 +612,22 @@ def format_table(records: list[dict[str, Any]]) -> str:
               and r["utd"] == 1.0]
     if ratios:
         lines += ["", "egac / SB3 steps per second (same algo, one env, UTD 1, same run):"]
-        lines += [f"  {r['algo']:<5} {r['variant']:<7} {r.get('update', '-'):<8} {x:6.2f}x"
-                  for r, x in ratios]
+        lines += [f"  {r['algo']:<5} {r['variant']:<7} {r.get('update', '-'):<8} "
+                  f"{r.get('precision', 'fp32'):<4} {x:6.2f}x" for r, x in ratios]
     thr = [r for r in records if r.get("kind") == "threshold"]
     if thr:
         lines += ["", "time to a training success rate of "
                       f"{thr[0].get('success_rate_target', '?')} (egac, wall time incl. compiles):",
-                  f"  {'algo':<5} {'n':>3} {'utd':>5} {'reached':>7} {'steps':>7} "
+                  f"  {'algo':<5} {'prec':<4} {'n':>3} {'utd':>5} {'reached':>7} {'steps':>7} "
                   f"{'wall_s':>7} {'steps/s':>8} {'final_succ':>10}"]
         for r in thr:
             if "error" in r:
-                lines.append(f"  {r['algo']:<5} {r['num_envs']:>3} {r['utd']:>5.2g}  "
-                             f"error: {r['error']}")
+                lines.append(f"  {r['algo']:<5} {r.get('precision', 'fp32'):<4} "
+                             f"{r['num_envs']:>3} {r['utd']:>5.2g}  error: {r['error']}")
                 continue
             lines.append(
-                f"  {r['algo']:<5} {r['num_envs']:>3} {r['utd']:>5.2g} {r['reached']!s:>7} "
+                f"  {r['algo']:<5} {r.get('precision', 'fp32'):<4} {r['num_envs']:>3} "
+                f"{r['utd']:>5.2g} {r['reached']!s:>7} "
                 f"{_fmt(r['threshold_steps'], 'd', 7)} {_fmt(r['threshold_wall_s'], '.1f', 7)} "
                 f"{r['steps_per_s']:>8.1f} {_fmt(r['final_success_rate'], '.2f', 10)}")
     measured = [r for r in records if "cpu_model" in r]
@@ -591,7 +636,8 @@ def format_table(records: list[dict[str, Any]]) -> str:
         loads = [x["loadavg"] for x in measured if x.get("loadavg") is not None]
         lines += ["", f"ms are per env step (update/call: per update); floor = update FLOPs / "
                       f"the measured (batch,256)x(256,256) GFLOP/s; gemm = the update's own "
-                      f"products. torch {r['torch']}, {r['cpu_model']}, {r['cores']} cores, "
+                      f"products (both in the row's precision). torch {r['torch']}, "
+                      f"{r['cpu_model']}, {r['cores']} cores, "
                       f"{r['threads']} thread(s), env compile "
                       f"{'on' if r.get('env_compile') else 'off'}, load average "
                       f"{min(loads, default=0):.1f}-{max(loads, default=0):.1f}, "
@@ -628,7 +674,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     for r, i in plan:
         spec = specs[i]
         what = (f"{spec['kind']} {spec['library']} {spec['algo']} {spec['variant']} "
-                f"num_envs={spec['num_envs']} utd={spec['utd']}")
+                f"{spec['precision']} num_envs={spec['num_envs']} utd={spec['utd']}")
         print(f"... {what}" + (f" (round {r + 1}/{args.rounds})" if args.rounds > 1 else ""),
               file=sys.stderr, flush=True)
         if spec["library"] == "sb3" and not have_sb3:

@@ -192,3 +192,18 @@ def test_bf16_ddpg_learns_to_reach_the_drifting_target(tmp_path: Path) -> None:
     trained, random = train_and_compare("ddpg", tmp_path, "seed=0", "train.total_steps=3000",
                                         "algo.compile=false", "algo.precision=bf16")
     assert_learned(trained, random)
+
+
+def test_the_training_benchmark_times_bf16_beside_fp32(capsys: pytest.CaptureFixture[str]
+                                                       ) -> None:
+    from conftest import load_benchmark
+    from test_bench_train import TINY as BENCH_TINY
+
+    bench = load_benchmark("bench_train")
+    records = bench.main(["--libraries", "egac", "--algos", "ddpg", "--variants", "sb3net",
+                          "--precision", "fp32,bf16", "--no-isolate", *BENCH_TINY])
+    assert [(r["precision"], r.get("error")) for r in records] == [("fp32", None),
+                                                                   ("bf16", None)]
+    assert all(r["update_call_ms"] > 0 and r["gemm_gflops"] > 0 for r in records)
+    table = capsys.readouterr().out
+    assert " fp32 " in table and " bf16 " in table
