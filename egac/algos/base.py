@@ -144,11 +144,13 @@ class OffPolicyConfig:
     the optimiser state is marked as static addresses. Ignored on the CPU and without
     ``compile``."""
     precision: str = "fp32"
-    """Dtype of the update's matrix products: ``fp32``, or ``bf16`` (mixed precision: the
-    networks' forward and backward passes inside the update under ``torch.autocast`` to
-    bfloat16, several times the fp32 product rate on CPUs with AMX and on GPUs; master
-    weights, Adam's state, the targets' weights, the TD target and the losses stay float32,
-    egac/algos/functional.py). Acting stays float32 either way."""
+    """Dtype of the update's matrix products: ``fp32``, or ``bf16`` for mixed precision:
+    every network call of the update (online and target, forward and backward) runs under
+    ``torch.autocast`` to bfloat16 and hands float32 outputs back, while the master weights,
+    Adam's state, the target weights, the TD target and the losses stay float32
+    (egac/algos/functional.py). It pays where bf16 products are fast (CPUs with AMX, GPUs)
+    and with ``compile``: uncompiled, the casts cost about what the products save. Acting
+    (``act``) is float32 either way."""
 
     def validate(self, prefix: str = "algo") -> None:
         """Raise ``ConfigError("<prefix>.<key>: ...")`` for the first bad value."""

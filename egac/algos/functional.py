@@ -63,11 +63,9 @@ def autocast(precision: str, device: torch.device | str
     ``fp32``: a ``nullcontext``. Cast what the block returns to float32 before loss
     arithmetic (:func:`in_precision` does both).
     """
-    if precision == "fp32":
+    if _checked(precision) == "fp32":
         return contextlib.nullcontext()
-    if precision == "bf16":
-        return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)
-    raise ValueError(f"precision: must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)
 
 
 def in_precision(fn: Fn, precision: str, device: torch.device | str) -> Fn:
@@ -75,9 +73,8 @@ def in_precision(fn: Fn, precision: str, device: torch.device | str) -> Fn:
 
     ``fp32`` returns ``fn`` itself, so fp32 updates run the very code they ran before.
     """
-    if precision == "fp32":
+    if _checked(precision) == "fp32":
         return fn
-    autocast(precision, device)  # refuses an unknown precision now, not at the first call
 
     def mixed(*args: Any, **kwargs: Any) -> Any:
         with autocast(precision, device):
@@ -86,6 +83,13 @@ def in_precision(fn: Fn, precision: str, device: torch.device | str) -> Fn:
                         else x, out)
 
     return mixed  # type: ignore[return-value]
+
+
+def _checked(precision: str) -> str:
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision: must be one of {', '.join(PRECISIONS)}, "
+                         f"got {precision!r}")
+    return precision
 
 
 class Adam:
