@@ -435,3 +435,27 @@ def test_members_differing_in_noise_guide_and_hrlp_equal_their_solo_runs(
     train_population(cfgs, dirs)
     for cfg, d in zip(cfgs, dirs, strict=True):
         _assert_same_run(d, _solo(cfg, tmp_path / f"solo_{d.name}"))
+
+
+def test_a_bf16_population_update_is_each_members_bf16_solo_update() -> None:
+    cfgs = [compose_config(["+algo=egac", *TINY, "algo.precision=bf16", *m])
+            for m in EGAC_MEMBERS[:2]]
+    pop = PopulationLearner(cfgs, 9, 3, 0.05, torch.device("cpu"), "bmm")
+    fp32 = PopulationLearner([dataclasses.replace(c, algo=dataclasses.replace(
+        c.algo, precision="fp32")) for c in cfgs], 9, 3, 0.05, torch.device("cpu"), "bmm")
+    solos = [ALGOS["egac"].learner(9, 3, 0.05, c.algo, "cpu", c.seed) for c in cfgs]
+    gen = torch.Generator().manual_seed(0)
+    obs = 0.1 * torch.randn(2, 32, 9, generator=gen)
+    batch = Batch(obs, 0.05 * torch.rand(2, 32, 3, generator=gen),
+                  -torch.rand(2, 32, generator=gen),
+                  obs + 0.01 * torch.randn(2, 32, 9, generator=gen),
+                  (torch.rand(2, 32, generator=gen) < 0.1).float())
+    got, ref = pop.update(batch, 0), fp32.update(batch, 0)
+    assert not torch.equal(got["critic_loss"], ref["critic_loss"])  # bf16 products ran
+    for k, solo in enumerate(solos):
+        want = solo.update(Batch(*(getattr(batch, f.name)[k]
+                                   for f in dataclasses.fields(batch))), 0)
+        for name, v in want.items():
+            assert got[name].dtype == torch.float32
+            torch.testing.assert_close(got[name][k], v, rtol=1e-2, atol=2e-3)
+    assert all(p.dtype == torch.float32 for p in pop.params["actor"] + pop.exp_avg["critic"])

@@ -51,7 +51,7 @@ from torch.utils._pytree import tree_map
 
 from egac.algos.ddpg import DDPG
 from egac.algos.egac import EgAC
-from egac.algos.functional import Step
+from egac.algos.functional import Step, in_precision
 from egac.algos.td3 import compute_loss_pi, compute_loss_q, compute_q_target
 from egac.buffer import Batch
 from egac.checks import ConfigError
@@ -130,6 +130,7 @@ class PopulationLearner:
                     f"{c.seed}): dropout draws from the global torch RNG, one stream that the "
                     "members cannot split, so a member's masks would depend on its neighbours")
         self.k = k = len(cfgs)
+        self.precision = cfgs[0].algo.precision
         self.impl = impl
         self.device = device
         self.act_dim = act_dim
@@ -206,7 +207,9 @@ class PopulationLearner:
             module = (self.stacked_targets if target else self.stacked)[net]
         else:
             module = (self.target_nets if target else self.nets)[net]
-        return _as_function(module, dict(zip(names, params, strict=True)))
+        # algo.precision=bf16: the products in bf16, outputs back in float32 (as solo).
+        return in_precision(_as_function(module, dict(zip(names, params, strict=True))),
+                            self.precision, self.device)
 
     def _critic_grads(self, pc: list[Tensor], pat: list[Tensor], pct: list[Tensor],
                       batch: Batch) -> tuple[list[Tensor], Tensor]:
