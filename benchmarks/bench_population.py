@@ -16,7 +16,7 @@ For each learner and K, in a fresh interpreter:
   per member per env step) in steady state, K × env steps per second.
 
     python benchmarks/bench_population.py [--algos ddpg,egac] [--ks 1 4 16 64]
-        [--compile] [--precision fp32] [--threads 1] [--json FILE]
+        [--compile] [--precisions fp32,bf16] [--threads 1] [--device cpu|cuda] [--json FILE]
 """
 
 from __future__ import annotations
@@ -48,7 +48,8 @@ ADAM_POLYAK_BYTES = 44
 
 
 def _overrides(spec: dict[str, Any]) -> list[str]:
-    out = [f"+algo={spec['algo']}", "device=cpu", f"algo.compile={spec['compile']}",
+    out = [f"+algo={spec['algo']}", f"device={spec.get('device', 'cpu')}",
+           f"algo.compile={spec['compile']}",
            "train.progress_bar=false", "train.final_eval_episodes=0",
            "train.checkpoint_interval=0", *spec.get("overrides", [])]
     if spec.get("precision", "fp32") != "fp32":
@@ -56,26 +57,41 @@ def _overrides(spec: dict[str, Any]) -> list[str]:
     return out
 
 
-def _batch(k: int, b: int, gen: torch.Generator) -> Batch:
+def _batch(k: int, b: int, gen: torch.Generator, device: torch.device) -> Batch:
     obs = 0.1 * torch.randn(k, b, OBS, generator=gen)
-    return Batch(obs, 0.05 * torch.rand(k, b, ACT, generator=gen),
-                 -torch.rand(k, b, generator=gen),
-                 obs + 0.01 * torch.randn(k, b, OBS, generator=gen),
-                 (torch.rand(k, b, generator=gen) < 0.05).float())
+    batch = Batch(obs, 0.05 * torch.rand(k, b, ACT, generator=gen),
+                  -torch.rand(k, b, generator=gen),
+                  obs + 0.01 * torch.randn(k, b, OBS, generator=gen),
+                  (torch.rand(k, b, generator=gen) < 0.05).float())
+    return Batch(*(getattr(batch, f.name).to(device) for f in dataclasses.fields(batch)))
 
 
-def bmm_rate(k: int, batch: int, dtype: torch.dtype, width: int = 256) -> float:
+def synced(f: Any, device: torch.device) -> Any:
+    """``f``, then a device synchronisation on CUDA, so that wall times mean work done."""
+    if device.type != "cuda":
+        return f
+
+    def g() -> None:
+        f()
+        torch.cuda.synchronize(device)
+    return g
+
+
+def bmm_rate(k: int, batch: int, dtype: torch.dtype, width: int = 256,
+             device: torch.device | str = "cpu") -> float:
     """GFLOP/s of (k, batch, width) × (k, width, width) products (the update's shape)."""
-    x = torch.randn(k, batch, width).to(dtype)
-    w = torch.randn(k, width, width).to(dtype)
-    s = profiling.median_chunks(lambda: torch.bmm(x, w), max(10, 200 // k), 5)
+    device = torch.device(device)
+    x = torch.randn(k, batch, width, device=device).to(dtype)
+    w = torch.randn(k, width, width, device=device).to(dtype)
+    s = profiling.median_chunks(synced(lambda: torch.bmm(x, w), device), max(10, 200 // k), 5)
     return 2 * k * batch * width * width / s / 1e9
 
 
-def bandwidth() -> float:
+def bandwidth(device: torch.device | str = "cpu") -> float:
     """GB/s of an in-place ``lerp_`` over 64 MB float32 tensors (reads 2, writes 1)."""
-    a, b = torch.randn(16 * 2**20), torch.randn(16 * 2**20)
-    s = profiling.median_chunks(lambda: a.lerp_(b, 0.5), 5, 5)
+    device = torch.device(device)
+    a, b = (torch.randn(16 * 2**20, device=device) for _ in range(2))
+    s = profiling.median_chunks(synced(lambda: a.lerp_(b, 0.5), device), 5, 5)
     return 3 * a.numel() * 4 / s / 1e9
 
 
@@ -88,23 +104,23 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
     rec: dict[str, Any] = {**spec, "torch": torch.__version__, "threads": spec["threads"]}
 
     # -- the update alone
-    learner = PopulationLearner(cfgs, OBS, ACT, cfg.env.action_bound, torch.device("cpu"),
-                                spec["impl"])
-    batch = _batch(k, a.batch_size, torch.Generator().manual_seed(0))
+    device = torch.device(spec.get("device", "cpu"))
+    learner = PopulationLearner(cfgs, OBS, ACT, cfg.env.action_bound, device, spec["impl"])
+    batch = _batch(k, a.batch_size, torch.Generator().manual_seed(0), device)
     step = 0  # Eg-ac's guided phase: the actor loss through the blend
     t0 = time.perf_counter()
-    learner.update(batch, step)
+    synced(lambda: learner.update(batch, step), device)()
     rec["first_update_s"] = time.perf_counter() - t0
     rec["update_ms_per_member"] = 1e3 * profiling.median_chunks(
-        lambda: learner.update(batch, step), spec["updates"], 5) / k
+        synced(lambda: learner.update(batch, step), device), spec["updates"], 5) / k
 
     # -- its floor, from rates measured here
     critic = critic_layers(OBS, ACT, a.critic_state_hidden, a.critic_action_hidden,
                            a.critic_joint_hidden)
     flops = gemm_flops(update_gemms(algo, OBS, ACT, a.actor_hidden, critic, a.batch_size))
     dtype = torch.bfloat16 if spec.get("precision") == "bf16" else torch.float32
-    rate = bmm_rate(k, a.batch_size, dtype)
-    gbps = bandwidth()
+    rate = bmm_rate(k, a.batch_size, dtype, device=device)
+    gbps = bandwidth(device)
     n_params = sum(p[0].numel() for net in ("actor", "critic") for p in learner.params[net])
     rec.update(update_gflop=flops / 1e9, bmm_gflops=rate, bandwidth_gbps=gbps,
                params_per_member=n_params,
@@ -163,6 +179,7 @@ def main() -> None:
     p.add_argument("--precisions", default="fp32")
     p.add_argument("--compile", action="store_true", help="torch.compile the updates")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--updates", type=int, default=10, help="updates per timed chunk")
     p.add_argument("--loop-warmup", type=int, default=50)
     p.add_argument("--loop-steps", type=int, default=100)
@@ -188,6 +205,7 @@ def main() -> None:
                 for k in args.ks:
                     spec = {"algo": algo, "K": k, "impl": impl, "precision": precision,
                             "compile": args.compile, "threads": args.threads,
+                            "device": args.device,
                             "updates": args.updates, "loop_warmup": args.loop_warmup,
                             "loop_steps": args.loop_steps}
                     rec = profiling.run_isolated(__file__, spec, args.timeout, dict(spec))

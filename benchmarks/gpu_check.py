@@ -177,6 +177,22 @@ def main(argv: list[str] | None = None) -> int:
         ("run20k", lambda: run([py, "-P", "-m", "egac.train", "+algo=egac", "device=cuda",
                                 "train.progress_bar=false", f"hydra.run.dir={work}/run20k"],
                                240, args.out / "run20k.log")),
+        # Not in the default parts (the first call's 8 minutes are spent above): a second
+        # call with --parts population,pop_sweep.
+        ("population", lambda: run([py, "benchmarks/bench_population.py", "--device", "cuda",
+                                    "--compile", "--algos", "ddpg,egac", "--ks", "1", "16",
+                                    "64", "256", "--updates", "5", "--loop-warmup", "20",
+                                    "--loop-steps", "50", "--timeout", "100", "--json",
+                                    str(args.out / "population_cuda.json")], 240,
+                                   args.out / "population_cuda.log")),
+        # The eta-cap ablation at 10 seeds (5 values × 10 seeds × N = 20 000) through the
+        # population launcher: the goal is all 16 × 10 ablation runs in <= 5 min.
+        ("pop_sweep", lambda: run([py, "-P", "-m", "egac.train", "-m", "+algo=egac",
+                                   "algo.arc.eta_cap=0.0,0.1,0.2,0.3,0.5", "seed=range(10)",
+                                   "device=cuda", "train.progress_bar=false",
+                                   "hydra/launcher=population",
+                                   f"hydra.sweep.dir={work}/pop_sweep"], 300,
+                                  args.out / "pop_sweep.log")),
     ]
     for name, fn in steps:
         if name in parts:

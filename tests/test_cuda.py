@@ -75,3 +75,22 @@ def test_a_checkpoint_written_on_cuda_is_evaluated_on_cuda(tmp_path: Path) -> No
     env = ARAEnv(env_cfg, cfg.target, cfg.disturbance, device="cuda", seed=1)
     out = track(policy.learner, env, steps=32, global_step=policy.train_step)
     assert len(out) == 33
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_a_population_trains_on_cuda_and_its_members_resume_on_cpu(
+        precision: str, tmp_path: Path) -> None:
+    from egac.population import train_population
+
+    cfgs = [compose_config(["+algo=egac", "device=cuda", *TINY, "train.total_steps=400",
+                            "train.checkpoint_interval=200", "train.final_eval_episodes=4",
+                            f"algo.precision={precision}", f"seed={s}"]) for s in (0, 1)]
+    dirs = [tmp_path / f"m{s}" for s in (0, 1)]
+    results = train_population(cfgs, dirs)
+    assert all(not isinstance(r, BaseException) for r in results), results
+    for d in dirs:
+        assert (d / "final_eval.csv").exists()
+        ckpt = d / "checkpoints" / "step_000000200.pt"
+        load_checkpoint(ckpt)
+        cpu = dataclasses.replace(cfgs[0], device="cpu", resume=str(ckpt))
+        Trainer(cpu, tmp_path / f"{d.name}_cpu").train()
