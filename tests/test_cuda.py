@@ -88,9 +88,9 @@ def test_a_population_trains_on_cuda_and_its_members_resume_on_cpu(
     dirs = [tmp_path / f"m{s}" for s in (0, 1)]
     results = train_population(cfgs, dirs)
     assert all(not isinstance(r, BaseException) for r in results), results
-    for d in dirs:
+    for cfg, d in zip(cfgs, dirs, strict=True):
         assert (d / "final_eval.csv").exists()
         ckpt = d / "checkpoints" / "step_000000200.pt"
         load_checkpoint(ckpt)
-        cpu = dataclasses.replace(cfgs[0], device="cpu", resume=str(ckpt))
+        cpu = dataclasses.replace(cfg, device="cpu", resume=str(ckpt))
         Trainer(cpu, tmp_path / f"{d.name}_cpu").train()
