@@ -152,6 +152,30 @@ def main() -> None:
                   f"[{r['ci_low']:.3f}, {r['ci_high']:.3f}] (95% bootstrap)")
     if args.json:
         args.json.write_text(json.dumps(record, indent=1, default=str))
+    print("\n" + markdown(record))
+
+
+def markdown(record: dict[str, Any]) -> str:
+    """The RESULTS.md rows of one measurement."""
+    lines = [f"Command: `{record['command']}` — {record['date']}, commit {record['commit']}, "
+             f"{record['machine']}, torch {record['torch']}.", "",
+             "| launcher | wall time | × floor | steps to threshold (IQM) "
+             "| final-10% return (IQM) |",
+             "|---|---:|---:|---:|---:|"]
+    per_run = pd.DataFrame(record["agreement"]["per_run"])
+    for launcher, wall in record["wall_s"].items():
+        g = per_run[per_run["algo"] == launcher]
+        lines.append(f"| {launcher} | {wall / 60:.1f} min | {wall / record['floor_s']:.1f} | "
+                     f"{analysis.iqm(g['steps']):,.0f} ({int(g['censored'].sum())} censored) | "
+                     f"{analysis.iqm(g['final_return']):.2f} |")
+    lines.append(f"| floor | {record['floor_s'] / 60:.1f} min | 1 | | |")
+    for value in ("steps", "final_return"):
+        r = record["agreement"].get(value)
+        if r:
+            lines.append(f"\npopulation / joblib, {value}: {r['ratio']:.3f} "
+                         f"[{r['ci_low']:.3f}, {r['ci_high']:.3f}] (95% stratified bootstrap, "
+                         f"{r['runs_numerator']} + {r['runs_denominator']} runs)")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
