@@ -1,0 +1,30 @@
+"""The population benchmark runs end to end and writes complete records (behaviour only:
+timings are never asserted). Tiny networks, two members, a short loop."""
+
+from __future__ import annotations
+
+import math
+
+from conftest import load_benchmark
+
+TINY = ["algo.actor_hidden=[16,16]", "algo.critic_state_hidden=[16]",
+        "algo.critic_action_hidden=[16]", "algo.critic_joint_hidden=[16]",
+        "algo.batch_size=16", "algo.learning_starts=32", "algo.buffer_size=500"]
+
+
+def test_a_population_record_has_its_update_its_floor_and_its_loop() -> None:
+    bench = load_benchmark("bench_population")
+    spec = {"algo": "egac", "K": 2, "impl": "bmm", "precision": "fp32", "compile": False,
+            "threads": 1, "device": "cpu", "updates": 2, "loop_warmup": 5, "loop_steps": 10,
+            "overrides": TINY}
+    rec = bench.measure(spec)
+    for key in ("update_ms_per_member", "floor_ms_per_member", "x_floor", "product_floor_ms",
+                "optimiser_floor_ms", "bmm_gflops", "bandwidth_gbps", "member_steps_per_s",
+                "loop_act_ms", "loop_update_ms"):
+        assert math.isfinite(rec[key]) and rec[key] > 0, key
+    assert rec["floor_ms_per_member"] == rec["product_floor_ms"] + rec["optimiser_floor_ms"]
+    # 16-16 actor, 16 | 16 -> 16 critic: the parameters the floor's optimiser bytes count.
+    actor = 9 * 16 + 16 + 16 * 16 + 16 + 16 * 3 + 3
+    critic = (9 * 16 + 16) + (3 * 16 + 16) + (32 * 16 + 16) + (16 * 1 + 1)
+    assert rec["params_per_member"] == actor + critic
+    assert bench.table([rec]).count("\n") == 2
