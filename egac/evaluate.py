@@ -574,8 +574,16 @@ def main(cfg: DictConfig) -> float | None:
     return float(summary["steady_state_error"].mean())
 
 
+def cli() -> None:
+    """``python -m egac.evaluate``: :func:`main`, with Hydra's errors about the command line
+    as one line naming the key, exit status 2, as ``python -m egac.train`` has them."""
+    from egac.train import one_line_hydra_errors
+
+    one_line_hydra_errors(main)
+
+
 if __name__ == "__main__":
     # Through the module name, not `__main__`, so launchers that pickle it can import it.
-    from egac.evaluate import main as _main
+    from egac.evaluate import cli as _cli
 
-    _main()
+    _cli()

@@ -141,13 +141,19 @@ def main(cfg: DictConfig) -> float | None:
 
 def cli() -> None:
     """``python -m egac.train``: :func:`main`, with Hydra's own errors about the command
-    line (a wrong type, an unknown key, a missing ``+algo`` option, a bad override) as one
-    line naming the key on stderr and exit status 2, like egac's own checks, before any run
-    dir exists. ``HYDRA_FULL_ERROR=1`` still gives Hydra's full report.
+    line as one line naming the key, exit status 2 (:func:`one_line_hydra_errors`)."""
+    one_line_hydra_errors(main)
 
-    Hydra composes the config, and reports what fails, before :func:`main` runs: inside
-    ``run_and_report`` of ``hydra._internal.utils`` (Hydra 1.3), which prints several lines
-    and exits 1. That function is swapped, for this call only, for one that turns the
+
+def one_line_hydra_errors(hydra_main: Callable[[], Any]) -> None:
+    """Call a ``@hydra.main`` function with Hydra's own errors about the command line (a
+    wrong type, an unknown key, a missing group option, a bad override) as one line naming
+    the key on stderr and exit status 2, like egac's own checks, before any run dir exists.
+    ``HYDRA_FULL_ERROR=1`` still gives Hydra's full report.
+
+    Hydra composes the config, and reports what fails, before the function body runs:
+    inside ``run_and_report`` of ``hydra._internal.utils`` (Hydra 1.3), which prints several
+    lines and exits 1. That function is swapped, for this call only, for one that turns the
     composition errors into the one line and leaves everything else to Hydra's report.
     """
     report = hydra_utils.run_and_report
@@ -167,7 +173,7 @@ def cli() -> None:
 
     hydra_utils.run_and_report = one_line_composition_errors
     try:
-        main()
+        hydra_main()
     finally:
         hydra_utils.run_and_report = report
 

@@ -65,3 +65,19 @@ def test_composition_error_names_the_key_in_one_line(args: list[str], line: str)
         compose(args)
     msg = str(composition_error(e.value))
     assert "\n" not in msg and msg.startswith(line)
+
+
+@pytest.mark.parametrize(("args", "line"), [
+    (["checkpoints=x", "steps=abc"], "steps: Value 'abc' of type 'str' could not be converted "
+     "to Integer"),
+    (["checkpoints=x", "nosuch=1"], "nosuch: unknown key (not in the schema); check the "
+     "spelling"),
+])
+def test_evaluate_reports_hydra_errors_in_one_line_too(args: list[str], line: str,
+                                                      tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "egac.evaluate", *args], cwd=tmp_path,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip() == line
+    assert not any(tmp_path.iterdir())
