@@ -277,6 +277,7 @@ def validate(cfg: DictConfig | Config) -> Config:
     obj.env.validate("env")
     obj.target.validate("target")
     obj.disturbance.validate("disturbance")
+    obj.target.check_reach(obj.disturbance.max_displacement(), "target")
     obj.algo.validate("algo")
 
     check(0 <= obj.seed < 2**32, "seed", f"must be in [0, 2**32), got {obj.seed}")

@@ -413,3 +413,16 @@ def test_servo_step_radius_matches_the_eigenvalues_of_the_step_matrix() -> None:
         expected = torch.linalg.eigvals(m).abs().max().item()
         # rel 1e-6: at ζ = 1 the two eigenvalues coincide and eigvals resolves them to ~√ε.
         assert servo_step_radius(omega, zeta, h, integ) == pytest.approx(expected, rel=1e-6)
+
+
+def test_a_target_reachable_only_from_a_still_base_is_refused_under_base_sway() -> None:
+    # 0.076-0.335 m from the shoulder: inside the 0.05-0.35 m shell, but a sway of up to
+    # 2 × ‖(0.01, 0.01, 0.005)‖ = 0.03 m carries it out.
+    path = ["target=spiral", "target.path_radius=0.13"]
+    compose_config(["+algo=ddpg", *path])
+    with pytest.raises(ConfigError, match=r"^target\.path_radius: .* the arm reaches only "
+                       r"0\.08-0\.32 m with the base swaying up to 0\.030 m"):
+        compose_config(["+algo=ddpg", *path, "disturbance=base_sway"])
+    with pytest.raises(ConfigError, match=r"^target\.radius_range: must satisfy 0\.080 < lo"):
+        compose_config(["+algo=ddpg", "disturbance=base_sway", "target.radius_range=[0.12,0.33]"])
+    compose_config(["+algo=ddpg", "target=spiral", "disturbance=base_sway"])  # Exp. 1 fits

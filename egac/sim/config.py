@@ -125,14 +125,33 @@ class TargetConfig:
         if self.kind in ("spiral", "planar_arc"):
             self._check_path_reachable(prefix)
 
-    def _check_path_reachable(self, prefix: str) -> None:
+    def check_reach(self, sway: float, prefix: str = "target") -> None:
+        """With the drone body swaying by up to ``sway`` metres (the base moves, so the
+        target seen from the shoulder moves by as much), every target must still lie in
+        the shell the arm reaches: R_MIN + sway < |p| < R_MAX − sway. :meth:`validate` checks
+        the still base; :func:`egac.config.validate` calls this with
+        :meth:`DisturbanceConfig.max_displacement`."""
+        if sway <= 0:
+            return
+        why = (f" with the base swaying up to {sway:.3f} m (disturbance=base_sway, "
+               "disturbance.amplitude)")
+        if self.kind in ("spiral", "planar_arc"):
+            self._check_path_reachable(prefix, sway, why)
+            return
+        lo, hi = self.radius_range
+        check(R_MIN + sway < lo and hi < R_MAX - sway, f"{prefix}.radius_range",
+              f"must satisfy {R_MIN + sway:.3f} < lo <= hi < {R_MAX - sway:.3f}{why}, "
+              f"got {[lo, hi]}")
+
+    def _check_path_reachable(self, prefix: str, margin: float = 0.0, why: str = "") -> None:
         """The whole spiral or arc must lie in the shell the arm reaches, R_MIN < |p| < R_MAX
-        from the shoulder (drift and static targets are kept there by ``radius_range``)."""
+        from the shoulder, ``margin`` inside it (drift and static targets are kept there by
+        ``radius_range``)."""
         # Imported here: egac.sim.targets builds on this module.
         from egac.sim.targets import path_distance_range
 
         def inside(extent: tuple[float, float]) -> bool:
-            return R_MIN < extent[0] and extent[1] < R_MAX  # noqa: SIM300 (reads as a range)
+            return R_MIN + margin < extent[0] and extent[1] < R_MAX - margin
 
         near, far = path_distance_range(self)
         if inside((near, far)):
@@ -152,7 +171,7 @@ class TargetConfig:
         raise ConfigError(
             f"{prefix}.{key}: the {self.kind} path (center {list(self.center)}, path_radius "
             f"{self.path_radius}, {shape}) lies {near:.3f}-{far:.3f} m from the shoulder; "
-            f"the arm reaches only {R_MIN:.2f}-{R_MAX:.2f} m")
+            f"the arm reaches only {R_MIN + margin:.3g}-{R_MAX - margin:.3g} m{why}")
 
 
 @dataclass
@@ -165,6 +184,13 @@ class DisturbanceConfig:
     """base_sway: sway amplitude along X0, Y0, Z0 [m] of each of the two sinusoids."""
     frequency: list[float] = field(default_factory=lambda: [0.7, 1.9])
     """base_sway: the two sway frequencies [Hz]; phases are random per env."""
+
+    def max_displacement(self) -> float:
+        """The farthest the base can sway [m]: every sinusoid at its peak at once,
+        ``len(frequency)`` × ‖amplitude‖ (0 without sway)."""
+        if self.kind != "base_sway":
+            return 0.0
+        return len(self.frequency) * math.sqrt(sum(a * a for a in self.amplitude))
 
     def validate(self, prefix: str = "disturbance") -> None:
         check_finite(self, prefix)
