@@ -61,15 +61,15 @@ def test_population_sweep_reads_like_the_joblib_sweep_of_the_same_grid(tmp_path:
                 == OmegaConf.load(tmp_path / "solo" / run / ".hydra" / "overrides.yaml"))
 
 
-def test_a_mixed_sweep_splits_into_populations_and_runs_sac_solo(tmp_path: Path) -> None:
+def test_a_mixed_sweep_splits_into_one_population_per_algo(tmp_path: Path) -> None:
     proc = sweep(tmp_path, "mixed", "+algo=ddpg,egac,sac", "seed=0,1",
                  "hydra/launcher=population")
     assert proc.returncode == 0, proc.stderr[-3000:]
     err = proc.stderr
-    assert "6 jobs in 4 units" in err
+    assert "6 jobs in 3 units" in err
     assert "jobs 0, 1 as one population" in err  # ddpg, seeds 0 and 1
     assert "jobs 2, 3 as one population" in err  # egac
-    assert "job 4 runs solo (algo 'sac': populations train ddpg, egac so far)" in err
+    assert "jobs 4, 5 as one population" in err  # sac
     runs = analysis.load(tmp_path / "mixed").runs
     assert sorted(runs["algo"]) == ["ddpg", "ddpg", "egac", "egac", "sac", "sac"]
 
@@ -93,11 +93,11 @@ def _job(idx: int, *overrides: str, algo: str = "egac") -> Job:
 
 def test_plan_groups_by_everything_but_member_keys_and_splits_by_budget() -> None:
     jobs = [_job(0, "seed=0"), _job(1, "seed=1", "algo.arc.eta_cap=0.1"),
-            _job(2, "algo.batch_size=64"), _job(3, "seed=3"), _job(4, algo="sac")]
+            _job(2, "algo.batch_size=64"), _job(3, "seed=3"), _job(4, algo="td3")]
     units = plan(jobs, max_members=64, memory_budget_gb=None)
     assert [[j.idx for j in u.jobs] for u in units] == [[0, 1, 3], [2], [4]]
     assert [u.solo_reason for u in units[:2]] == [None, "a population of one is a solo run"]
-    assert units[2].solo_reason is not None and "'sac'" in units[2].solo_reason
+    assert units[2].solo_reason is not None and "'td3'" in units[2].solo_reason
     per = member_bytes(jobs[0].typed)
     assert 10e6 < per < 30e6  # 100 000 buffer rows of 89 B, and the networks
     units = plan(jobs[:2] + jobs[3:4], max_members=64, memory_budget_gb=2.5 * per / 2**30)

@@ -57,8 +57,8 @@ from egac.buffer import Batch
 from egac.checks import ConfigError
 from egac.config import ALGOS, Config
 
-POPULATION_ALGOS = ("ddpg", "egac")
-"""The learners a population trains (TD3 and SAC not yet)."""
+POPULATION_ALGOS = ("ddpg", "egac", "sac")
+"""The learners a population trains (TD3 not yet): SAC's in egac/population/sac.py."""
 IMPLS = ("vmap", "bmm")
 
 

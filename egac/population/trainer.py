@@ -65,7 +65,7 @@ from egac.population.env import (
     member_rows,
     members,
 )
-from egac.population.learner import PopulationLearner
+from egac.population.sac import make_population_learner
 from egac.trainer import (
     EVAL_COLUMNS,
     HPARAM_SKIP,
@@ -256,8 +256,9 @@ class PopulationTrainer:
         self.trees = [to_primitive(c) for c in self.cfgs]
         self.env = make_population_env(self.cfgs, self.device)
         self.n = cfg.env.num_envs
-        self.learner = PopulationLearner(self.cfgs, self.env.obs_dim, self.env.act_dim,
-                                         self.env.action_bound, self.device, impl)
+        self.learner = make_population_learner(self.cfgs, self.env.obs_dim,
+                                               self.env.act_dim, self.env.action_bound,
+                                               self.device, impl)
         self.buffer = StackedReplayBuffer(cfg.algo.buffer_size, self.env.obs_dim,
                                           self.env.act_dim, self.device,
                                           [derive_seed(c.seed, 1) for c in self.cfgs])
