@@ -1,0 +1,235 @@
+"""What the SAC and TD3 populations (sac.py, td3.py) share: K solo learners whose tensors
+are moved into stacks along a leading member axis.
+
+Each member is built exactly as its solo learner builds it (``seeded_init(seed)``, its
+generator); then its parameters, target copies, Adam moments and step counts are *moved
+into* tensors stacked along a leading member axis, the member's own tensors becoming views
+of row k (learner.py's approach). The member objects stay whole and current, so acting is
+each member's own ``act`` (its warm-up draws and exploration from its own generator), and
+a member's checkpoint state is its own ``state_dict()``, the solo format that ``resume=``
+and :func:`egac.evaluate.load_policy` load.
+
+The batched update runs the networks' own forward with every ``nn.Linear`` a batched
+product (:func:`~egac.population.learner.stacked_module`), and the solo losses vmapped over
+the members' network outputs (:func:`scored`), their sum differentiated (the members'
+gradients are independent). Adam and the Polyak step are masked: an inactive member — one
+warming up to its own ``learning_starts``, or frozen after a failure — draws nothing, and
+its parameters, targets, Adam moments and step counts are left exactly as they were
+(``torch.where`` over the ``(K,)`` mask, so that a NaN member's gradients cannot leak in).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from typing import Any, ClassVar
+
+import torch
+from torch import Tensor, nn
+from torch.func import functional_call
+from torch.utils._pytree import tree_map
+
+from egac.algos.base import OffPolicyLearner
+from egac.algos.functional import Adam, in_precision
+from egac.checks import ConfigError
+from egac.config import ALGOS, Config
+from egac.population.learner import stacked_module
+
+log = logging.getLogger(__name__)
+
+
+def stack(per_member: list[list[Tensor]]) -> list[Tensor]:
+    """Stack member tensors ``i`` into ``(K, ...)`` and make each member's tensor a view of
+    its row, so the member objects see every update in place (learner.py's ``_stack``)."""
+    stacked = []
+    for i in range(len(per_member[0])):
+        s = torch.stack([m[i].detach() for m in per_member]).contiguous()
+        for k, m in enumerate(per_member):
+            m[i].data = s[k]
+        stacked.append(s)
+    return stacked
+
+
+def keep(mask: Tensor | None, new: Tensor, old: Tensor) -> Tensor:
+    """``new`` for active members, ``old`` for the others (mask ``(K,)``; None: all)."""
+    if mask is None:
+        return new
+    return torch.where(mask.view((-1,) + (1,) * (new.dim() - 1)), new, old)
+
+
+def scored(*q: Tensor) -> Callable[..., Any]:
+    """A network that answers ``q`` (one tensor, or a twin critic's pair) whatever it is
+    asked: inside a vmap over members, a solo loss scores the values the stacked network
+    computed for the member."""
+    out = q[0] if len(q) == 1 else q
+    return lambda *inputs: out
+
+
+class StackedMembers:
+    """K solo learners of :attr:`ALGO`, stacked (module doc); the protocol of
+    :class:`~egac.population.learner.PopulationLearner` but for ``update``, which the
+    subclass defines.
+
+    Args:
+        cfgs: the members' validated configs (same ``algo.name`` and network shapes;
+            :func:`egac.population.trainer.check_population` checks the rest).
+        obs_dim, act_dim, action_bound: as the solo learners'.
+        device: where everything lives.
+        impl: ``"bmm"``; ``"vmap"`` is answered with ``"bmm"`` and a warning.
+
+    ``params``, ``exp_avg``, ``exp_avg_sq`` and ``steps`` hold the stacked tensors by group
+    (a network, or SAC's log α); ``targets`` those of the target networks (an ``actor``
+    entry always, empty where there is no target actor); ``lr`` the ``(K,)`` learning rates
+    (float64, as Adam's Python floats); ``gamma`` and ``tau`` the ``(K,)`` discount and
+    Polyak rates; ``n_updates`` each member's update count.
+    """
+
+    ALGO: ClassVar[str]
+
+    def __init__(self, cfgs: Sequence[Config], obs_dim: int, act_dim: int,
+                 action_bound: float, device: torch.device, impl: str = "bmm") -> None:
+        for c in cfgs:
+            if c.algo.name != self.ALGO:
+                raise ConfigError(f"algo.name: a {self.ALGO} population trains {self.ALGO}, "
+                                  f"got {c.algo.name!r}")
+            if c.algo.dropout != 0:
+                raise ConfigError(
+                    f"algo.dropout: must be 0 in a population, got {c.algo.dropout} (seed "
+                    f"{c.seed}): dropout draws from the global torch RNG, one stream that the "
+                    "members cannot split, so a member's masks would depend on its neighbours")
+        if impl != "bmm":
+            log.warning("impl=%s: %s populations run the batched products (bmm) only",
+                        impl, self.ALGO)
+        self.k = k = len(cfgs)
+        self.precision = cfgs[0].algo.precision
+        self.device = device
+        self.act_dim = act_dim
+        self.members: list[Any] = [ALGOS[self.ALGO].learner(obs_dim, act_dim, action_bound,
+                                                            c.algo, device, c.seed)
+                                   for c in cfgs]
+        first: OffPolicyLearner = self.members[0]
+        self.param_names = first.param_names
+        self.params: dict[str, list[Tensor]] = {}
+        self.exp_avg: dict[str, list[Tensor]] = {}
+        self.exp_avg_sq: dict[str, list[Tensor]] = {}
+        self.steps: dict[str, Tensor] = {}
+        self.lr: dict[str, Tensor] = {}
+        lrs = {"actor": [c.algo.lr_actor for c in cfgs], "critic": [c.algo.lr_critic for c in cfgs]}
+        for net in first.networks:
+            self.add_group(net, [list(m.networks[net].parameters()) for m in self.members],
+                           [getattr(m, f"{net}_opt") for m in self.members], lrs[net])
+        self.targets: dict[str, list[Tensor]] = {"actor": []}
+        for net in first.targets:
+            self.targets[net] = stack([list(m.targets[net].parameters()) for m in self.members])
+        self.betas = (first.actor_opt.beta1, first.actor_opt.beta2)
+        self.eps = first.actor_opt.eps
+        f32 = dict(dtype=torch.float32, device=device)
+        self.gamma = torch.tensor([c.algo.gamma for c in cfgs], **f32)
+        self.tau = torch.tensor([c.algo.tau for c in cfgs], **f32)
+        self.stacked = {n: stacked_module(m, k) for n, m in first.networks.items()}
+        self.stacked_targets = {n: stacked_module(m, k) for n, m in first.targets.items()}
+        self.n_updates = [0] * k
+        """Each member's update count."""
+        self._masks: dict[tuple[bool, ...], Tensor] = {}
+
+    def add_group(self, name: str, per_member: list[list[Tensor]],
+                  opts: Sequence[Adam] | None, lrs: Sequence[float]) -> None:
+        """Stack parameter group ``name`` (each member's tensors) and, when it is trained
+        (``opts``, each member's Adam over them), its Adam moments and step counts."""
+        self.params[name] = stack(per_member)
+        if opts is None:
+            return
+        self.exp_avg[name] = stack([o.exp_avg for o in opts])
+        self.exp_avg_sq[name] = stack([o.exp_avg_sq for o in opts])
+        self.steps[name] = stack([[o.step] for o in opts])[0]
+        self.lr[name] = torch.tensor(list(lrs), dtype=torch.float64, device=self.device)
+
+    # ------------------------------------------------------------------------ acting
+    def act(self, obs: Tensor, global_step: int,
+            acting: Sequence[bool] | None = None) -> Tensor:
+        """Each member's own action on its envs: ``(K, n, obs_dim) -> (K, n, act_dim)``;
+        zeros for members not ``acting`` (frozen ones: their NaN actor must not drive
+        their envs)."""
+        return torch.stack([m.act(obs[k], global_step) if acting is None or acting[k]
+                            else obs.new_zeros(obs.shape[1], self.act_dim)
+                            for k, m in enumerate(self.members)])
+
+    # ---------------------------------------------------------------------- learning
+    def fn(self, module: nn.Module, names: list[str], params: list[Tensor]
+           ) -> Callable[..., Any]:
+        """Stacked ``module`` as a function of stacked ``params``, in ``algo.precision``
+        (bf16: products under autocast, float32 outputs, as the solo ``mixed``)."""
+        p = dict(zip(names, params, strict=True))
+        return in_precision(lambda *args, **kwargs: functional_call(module, p, args, kwargs),
+                            self.precision, self.device)
+
+    def network(self, net: str, params: list[Tensor] | None = None) -> Callable[..., Any]:
+        """Online network ``net`` of all members as a function of ``params`` (default:
+        its current values, detached)."""
+        if params is None:
+            params = [p.detach() for p in self.params[net]]
+        return self.fn(self.stacked[net], self.param_names[net], params)
+
+    def target(self, net: str) -> Callable[..., Any]:
+        """Target network ``net`` of all members, as it is now."""
+        return self.fn(self.stacked_targets[net], self.param_names[net], self.targets[net])
+
+    def mask(self, active: Sequence[bool]) -> Tensor | None:
+        """``active`` as a ``(K,)`` bool tensor on the device, or ``None`` when all are
+        (cached: the set changes a few times a run, so the copy to the device is rare)."""
+        key = tuple(bool(a) for a in active)
+        if all(key):
+            return None
+        if key not in self._masks:
+            self._masks[key] = torch.tensor(key, device=self.device)
+        return self._masks[key]
+
+    @torch.no_grad()
+    def adam(self, name: str, grads: list[Tensor], mask: Tensor | None) -> None:
+        """:func:`egac.algos.functional.adam_step` of group ``name`` for the active members
+        at once, each with its learning rate (the bias corrections in float64, as there).
+        An inactive member's step count stays, so its next step is its own."""
+        b1, b2 = self.betas
+        step = self.steps[name]
+        step.add_(1 if mask is None else mask.to(step.dtype))
+        t64 = step.to(torch.float64)
+        step_size = (self.lr[name] / (1.0 - b1 ** t64)).to(torch.float32)
+        bc2_sqrt = (1.0 - b2 ** t64).sqrt().to(torch.float32)
+        for i, p in enumerate(self.params[name]):
+            g, m, v = grads[i], self.exp_avg[name][i], self.exp_avg_sq[name][i]
+            shape = (-1,) + (1,) * (p.dim() - 1)
+            m_new = m.lerp(g, 1.0 - b1)
+            v_new = (v * b2).addcmul_(g, g, value=1.0 - b2)
+            p_new = p - step_size.view(shape) * (m_new / (v_new.sqrt()
+                                                          / bc2_sqrt.view(shape)).add_(self.eps))
+            m.copy_(keep(mask, m_new, m))
+            v.copy_(keep(mask, v_new, v))
+            p.copy_(keep(mask, p_new, p))
+
+    @torch.no_grad()
+    def soft_update(self, nets: Sequence[str], mask: Tensor | None) -> None:
+        """Polyak step θ' ← τθ + (1 − τ)θ' of the targets of ``nets``, each member with its
+        τ (Eq. 10-11); inactive members' targets stay."""
+        for net in nets:
+            for t, p in zip(self.targets[net], self.params[net], strict=True):
+                tau = self.tau.view((-1,) + (1,) * (p.dim() - 1))
+                t.copy_(keep(mask, t.lerp(p, tau), t))
+
+    # ------------------------------------------------------------------- the members
+    def member_state_dict(self, k: int) -> dict[str, Any]:
+        """Member ``k``'s state as its solo learner's ``state_dict()`` holds it (tensors
+        copied out of the stacks, so a checkpoint holds only the member's rows)."""
+        return tree_map(lambda x: x.clone() if isinstance(x, Tensor) else x,
+                        self.members[k].state_dict())
+
+    def load_member_state_dict(self, k: int, sd: dict[str, Any]) -> None:
+        """Restore member ``k`` from its solo learner's state dict (a checkpoint's
+        ``state["learner"]``): its own ``load_state_dict`` copies into its rows of the
+        stacks in place; its update count is its critic's Adam step count (one critic step
+        per update)."""
+        self.members[k].load_state_dict(sd)
+        self.n_updates[k] = int(self.members[k].critic_opt.step.item())
+
+    def act_metrics(self, k: int) -> dict[str, Tensor]:
+        """Member ``k``'s acting metrics since the last call."""
+        return self.members[k].act_metrics()
