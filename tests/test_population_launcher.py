@@ -93,11 +93,11 @@ def _job(idx: int, *overrides: str, algo: str = "egac") -> Job:
 
 def test_plan_groups_by_everything_but_member_keys_and_splits_by_budget() -> None:
     jobs = [_job(0, "seed=0"), _job(1, "seed=1", "algo.arc.eta_cap=0.1"),
-            _job(2, "algo.batch_size=64"), _job(3, "seed=3"), _job(4, algo="td3")]
+            _job(2, "algo.batch_size=64"), _job(3, "seed=3"), _job(4, "algo.dropout=0.5")]
     units = plan(jobs, max_members=64, memory_budget_gb=None)
     assert [[j.idx for j in u.jobs] for u in units] == [[0, 1, 3], [2], [4]]
     assert [u.solo_reason for u in units[:2]] == [None, "a population of one is a solo run"]
-    assert units[2].solo_reason is not None and "'td3'" in units[2].solo_reason
+    assert units[2].solo_reason is not None and "dropout" in units[2].solo_reason
     per = member_bytes(jobs[0].typed)
     assert 10e6 < per < 30e6  # 100 000 buffer rows of 89 B, and the networks
     units = plan(jobs[:2] + jobs[3:4], max_members=64, memory_budget_gb=2.5 * per / 2**30)

@@ -57,8 +57,8 @@ from egac.buffer import Batch
 from egac.checks import ConfigError
 from egac.config import ALGOS, Config
 
-POPULATION_ALGOS = ("ddpg", "egac", "sac")
-"""The learners a population trains (TD3 not yet): SAC's in egac/population/sac.py."""
+POPULATION_ALGOS = ("ddpg", "egac", "sac", "td3")
+"""The learners a population trains: SAC and TD3 in egac/population/sac.py and td3.py."""
 IMPLS = ("vmap", "bmm")
 
 

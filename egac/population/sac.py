@@ -37,14 +37,17 @@ from egac.checks import ConfigError
 from egac.config import Config
 from egac.population.learner import PopulationLearner
 from egac.population.stacked import StackedMembers, scored
+from egac.population.td3 import PopulationTD3
 
 
 def make_population_learner(cfgs: Sequence[Config], obs_dim: int, act_dim: int,
                             action_bound: float, device: torch.device, impl: str = "bmm"
                             ) -> PopulationLearner | StackedMembers:
     """The population learner of ``cfgs[0].algo.name``: :class:`PopulationSAC` for SAC,
+    :class:`~egac.population.td3.PopulationTD3` for TD3,
     :class:`~egac.population.learner.PopulationLearner` for DDPG and Eg-ac."""
-    cls = PopulationSAC if cfgs[0].algo.name == "sac" else PopulationLearner
+    cls = {"sac": PopulationSAC, "td3": PopulationTD3}.get(cfgs[0].algo.name,
+                                                          PopulationLearner)
     return cls(cfgs, obs_dim, act_dim, action_bound, device, impl)
 
 

@@ -1,0 +1,152 @@
+"""K TD3 members whose updates run as one batched computation.
+
+The members are stacked as egac/population/stacked.py describes (each built as its solo
+:class:`egac.algos.td3.TD3`), so acting is each member's own ``act`` (μ(s) plus its
+exploration noise from its own generator) and a member's checkpoint is its solo
+``state_dict()``, update count and last actor loss included.
+
+The update of all members is :meth:`egac.algos.td3.TD3._update` over the stacked tensors:
+the TD target by the solo :func:`~egac.algos.td3.compute_q_target` (it broadcasts over the
+member axis), the solo losses (:func:`~egac.algos.td3.compute_loss_q` on the twin
+critics, :func:`~egac.algos.td3.compute_loss_pi` on the first) vmapped over the members.
+What stays per member in Python: the target smoothing draw from the member's generator,
+and the delayed step — member k's actor and targets step on its own updates
+``policy_delay``, 2·``policy_delay``, … (the delay is shared, but members that started
+updating at their own ``learning_starts`` count differently), so the actor step runs for
+the members due, under a mask of its own.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import Tensor
+from torch.func import functional_call, grad_and_value, vmap
+
+from egac.algos.functional import Step, in_precision
+from egac.algos.td3 import TD3, compute_loss_pi, compute_loss_q, compute_q_target
+from egac.buffer import Batch
+from egac.config import Config
+from egac.population.stacked import StackedMembers, scored
+
+
+class PopulationTD3(StackedMembers):
+    """K TD3 members, stacked (module doc); the protocol of
+    :class:`~egac.population.learner.PopulationLearner`, args as
+    :class:`~egac.population.stacked.StackedMembers`'.
+
+    ``update(batch, global_step, active)`` with a stacked :class:`~egac.buffer.Batch`
+    (``(K, B, ...)``) returns the solo TD3's metrics, detached ``(K,)`` each, 0 for the
+    inactive members: ``critic_loss``, and ``actor_loss`` (a member without an actor step
+    in this update reports its last one, as solo).
+    """
+
+    ALGO = "td3"
+
+    def __init__(self, cfgs: Sequence[Config], obs_dim: int, act_dim: int,
+                 action_bound: float, device: torch.device, impl: str = "bmm") -> None:
+        super().__init__(cfgs, obs_dim, act_dim, action_bound, device, impl)
+        self.members: list[TD3]
+        first = self.members[0]
+        self.policy_delay = first.variant.policy_delay
+        self._smoothing_clip = first._smoothing_clip  # shared keys: the clip and the bound
+        self._bound = first.action_bound
+        self._smoothing = first._smoothing_std > 0.0
+        self._last_actor_loss = torch.zeros(self.k, device=device)
+        self._step = Step(self._update, "population TD3 update", cfgs[0].algo.compile)
+
+    def _first_critic(self) -> Any:
+        """The first critic of every member as it is now (after its step): it alone scores
+        the actor (Fujimoto et al.)."""
+        names = self.param_names["critic"]
+        q1 = {n.removeprefix("q1."): p.detach()
+              for n, p in zip(names, self.params["critic"], strict=True) if n.startswith("q1.")}
+        module = self.stacked["critic"].q1
+        return in_precision(lambda obs, action: functional_call(module, q1, (obs, action)),
+                            self.precision, self.device)
+
+    def _update(self, actor_step: bool, obs: Tensor, action: Tensor, reward: Tensor,
+                next_obs: Tensor, terminated: Tensor, smoothing: Tensor | None,
+                mask: Tensor | None, actor_mask: Tensor | None) -> dict[str, Tensor]:
+        """One critic step of the members in ``mask`` and, when ``actor_step`` (a Python
+        bool: one graph each way), one actor and Polyak step of those in ``actor_mask``
+        (None: all), a pure function of tensors, as :meth:`egac.algos.td3.TD3._update`.
+        ``(K,)`` metrics, not yet masked."""
+        batch = Batch(obs, action, reward, next_obs, terminated)
+        q_target = compute_q_target(self.target("actor"), self.target("critic"), batch,
+                                    self.gamma.unsqueeze(-1), smoothing, self._smoothing_clip,
+                                    self._bound)
+
+        def critic_total(pc: list[Tensor]) -> tuple[Tensor, Tensor]:
+            q1, q2 = self.network("critic", pc)(obs, action)
+            losses = vmap(lambda q1, q2, y: compute_loss_q(scored(q1, q2), batch, y))(
+                q1, q2, q_target)
+            return losses.sum(), losses.detach()
+
+        grads, (_, loss_q) = grad_and_value(critic_total, has_aux=True)(
+            [p.detach() for p in self.params["critic"]])
+        self.adam("critic", grads, mask)
+        if not actor_step:
+            return {"critic_loss": loss_q}
+        critic = self._first_critic()
+
+        def actor_total(pa: list[Tensor]) -> tuple[Tensor, Tensor]:
+            q = critic(obs, self.network("actor", pa)(obs))
+            losses = vmap(lambda q: compute_loss_pi(scored(q), scored(q), obs))(q)
+            return losses.sum(), losses.detach()
+
+        grads, (_, loss_pi) = grad_and_value(actor_total, has_aux=True)(
+            [p.detach() for p in self.params["actor"]])
+        self.adam("actor", grads, actor_mask)
+        self.soft_update(("actor", "critic"), actor_mask)
+        return {"critic_loss": loss_q, "actor_loss": loss_pi}
+
+    def update(self, batch: Batch, global_step: int,
+               active: Sequence[bool] | None = None) -> dict[str, Tensor]:
+        """One TD3 update of the ``active`` members (all when ``None``); detached ``(K,)``
+        metrics, 0 for the inactive members (so that summing them stays finite)."""
+        active = [True] * self.k if active is None else list(active)
+        # Counted first, as solo: with delay 2 a member's actor steps on its updates 2, 4, ...
+        for k, a in enumerate(active):
+            self.n_updates[k] += a
+        due = [a and n % self.policy_delay == 0 for a, n in zip(active, self.n_updates,
+                                                                 strict=True)]
+        mask, actor_mask = self.mask(active), self.mask(due)
+        smoothing = None
+        if self._smoothing:
+            shape = batch.action.shape[1:]
+            zero = torch.zeros(shape, device=self.device)
+            smoothing = torch.stack([
+                m._smoothing_std * torch.randn(shape, generator=m.generator, device=self.device)
+                if a else zero for m, a in zip(self.members, active, strict=True)])
+        metrics = self._step(any(due), batch.obs, batch.action, batch.reward, batch.next_obs,
+                             batch.terminated, smoothing, mask, actor_mask)
+        if "actor_loss" in metrics:
+            new = metrics["actor_loss"]
+            self._last_actor_loss = (new if actor_mask is None else
+                                     torch.where(actor_mask, new, self._last_actor_loss))
+        metrics["actor_loss"] = self._last_actor_loss
+        if mask is not None:
+            metrics = {n: torch.where(mask, v, torch.zeros_like(v)) for n, v in metrics.items()}
+        return metrics
+
+    # ------------------------------------------------------------------- the members
+    def member_state_dict(self, k: int) -> dict[str, Any]:
+        """Member ``k``'s state in the solo TD3 format, its update count and last actor
+        loss (for ``policy_delay``) set from the population's."""
+        m = self.members[k]
+        m.n_updates = self.n_updates[k]
+        m._last_actor_loss = self._last_actor_loss[k].clone()
+        return super().member_state_dict(k)
+
+    def load_member_state_dict(self, k: int, sd: dict[str, Any]) -> None:
+        """Restore member ``k`` from its solo TD3's state dict, update count and last actor
+        loss included."""
+        m = self.members[k]
+        m.load_state_dict(sd)
+        self.n_updates[k] = m.n_updates
+        last = self._last_actor_loss.clone()  # metrics returned before may hold the old one
+        last[k] = m._last_actor_loss.to(self.device)
+        self._last_actor_loss = last
