@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 from test_population import TINY, _assert_same_run, _batch, _solo
+from test_population_sac import assert_resumed_population_ends_as_uninterrupted
 from torch import Tensor
 
 from egac.algos.td3 import TD3
@@ -132,3 +133,8 @@ def test_td3_members_of_two_equal_their_solo_runs_and_load_as_solo_td3(
     policy = load_policy(dirs[1])
     assert isinstance(policy.learner, TD3) and policy.config.seed == 9
     assert load_checkpoint(dirs[1])["state"]["learner"]["n_updates"] == results[1].updates
+
+
+def test_a_resumed_td3_population_ends_as_the_uninterrupted_one(tmp_path: Path) -> None:
+    # Member 1's later learning_starts: its delayed steps fall on other global steps.
+    assert_resumed_population_ends_as_uninterrupted("td3", TD3_RUNS, tmp_path)
