@@ -350,6 +350,7 @@ class Trainer:
         self._acc: dict[str, Tensor] = {}
         self._acc_count = 0
         self.last_checkpoint: Path | None = None
+        self._nonfinite_action = torch.zeros((), dtype=torch.bool, device=self.device)
         self.obs = self.env.reset()
 
         if ckpt is not None:
@@ -454,8 +455,10 @@ class Trainer:
 
         The simulation is checked first: a diverging integration (an unstable servo or
         time step) makes the observations, then the losses, non-finite, and the message
-        must blame the env settings, not the critic."""
-        if not bool(torch.isfinite(self.env.q).all() & torch.isfinite(self.env.qd).all()):
+        must blame the env settings, not the critic — unless a non-finite action was fed
+        to it (a diverged policy), which the learner checks below then name."""
+        sim_ok = torch.isfinite(self.env.q).all() & torch.isfinite(self.env.qd).all()
+        if not bool(sim_ok | self._nonfinite_action):
             self._stop(diverged_sim_message(self.cfg))
         means: dict[str, float] = {}
         if self._acc:
@@ -544,6 +547,10 @@ class Trainer:
         try:
             while self.global_step < total:
                 action = learner.act(obs, self.global_step)
+                # Kept on the device (no sync): whether the policy ever answered a finite
+                # observation with a non-finite action (then the learner diverged first).
+                self._nonfinite_action |= (~torch.isfinite(action).all()
+                                           & torch.isfinite(obs).all())
                 out = env.step(action)
                 reward = out.reward
                 if transform_reward is not None:
