@@ -117,8 +117,9 @@ def _param_count(sizes: Sequence[Sequence[int]]) -> int:
 
 def member_bytes(cfg: Config) -> int:
     """A member's memory in a population, roughly: its replay buffer rows (float32 obs,
-    next obs, action, reward; bool terminated) and its networks' parameters with target
-    copies, Adam moments and gradients (5 float32 copies). The env state is negligible."""
+    next obs, action, reward; bool terminated) and its networks' parameters (SAC and TD3:
+    two critics) with target copies, Adam moments and gradients (5 float32 copies). The env
+    state is negligible."""
     a = cfg.algo
     act_dim = 3
     row = (2 * OBS_DIM + act_dim + 1) * 4 + 1
@@ -126,7 +127,8 @@ def member_bytes(cfg: Config) -> int:
     critic = [[OBS_DIM, *a.critic_state_hidden], [act_dim, *a.critic_action_hidden],
               [a.critic_state_hidden[-1] + a.critic_action_hidden[-1],
                *a.critic_joint_hidden, 1]]
-    return a.buffer_size * row + 5 * 4 * (_param_count(actor) + _param_count(critic))
+    critics = 2 if cfg.algo.name in ("sac", "td3") else 1  # twin critics
+    return a.buffer_size * row + 5 * 4 * (_param_count(actor) + critics * _param_count(critic))
 
 
 def plan(jobs: Sequence[Job], max_members: int, memory_budget_gb: float | None) -> list[Unit]:
