@@ -169,9 +169,20 @@ class PopulationLearner:
         if impl == "bmm":
             self.stacked = {n: stacked_module(m, k) for n, m in self.nets.items()}
             self.stacked_targets = {n: stacked_module(m, k) for n, m in self.target_nets.items()}
-        compile_ = cfgs[0].algo.compile
-        self._critic_step = Step(self._critic_grads, "population critic update", compile_)
-        self._actor_step = Step(self._actor_grads, "population actor update", compile_)
+        self.lr_host = {"actor": [c.algo.lr_actor for c in cfgs],
+                        "critic": [c.algo.lr_critic for c in cfgs]}
+        self.tau_host = [c.algo.tau for c in cfgs]
+        # Each member's rows of the stacks (views), for the eager member-by-member steps.
+        self._rows = {net: [([x[i] for x in self.params[net]], [x[i] for x in self.exp_avg[net]],
+                             [x[i] for x in self.exp_avg_sq[net]]) for i in range(k)]
+                      for net in ("actor", "critic")}
+        self._param_rows = [[x[i] for net in ("actor", "critic") for x in self.params[net]]
+                            for i in range(k)]
+        self._target_rows = [[x[i] for net in ("actor", "critic") for x in self.targets[net]]
+                             for i in range(k)]
+        self._all_active = torch.ones(k, dtype=torch.bool, device=device)
+        self._update_step = Step(self._compiled_update, "population update",
+                                 cfgs[0].algo.compile)
         self.n_updates = [0] * k
         """Each member's update count (its solo learner's ``n_updates``)."""
         self._last_actor_loss = torch.zeros(k, device=device)
@@ -297,28 +308,48 @@ class PopulationLearner:
         return torch.where(mask.view((-1,) + (1,) * (new.dim() - 1)), new, old)
 
     @torch.no_grad()
-    def _adam(self, net: str, grads: list[Tensor], mask: Tensor | None) -> None:
-        """:func:`egac.algos.functional.adam_step` for the active members at once, with
-        each member's learning rate (a ``(K,)`` tensor; the bias corrections in float64,
-        as there). An inactive member's step count stays, so its next step is its own."""
+    def _adam_members(self, net: str, grads: list[Tensor], active: Sequence[bool]) -> None:
+        """Eager Adam: each active member's step on its own rows, one ``torch._fused_adam_``
+        call per member (one pass over p, g, m, v, where the stacked element-wise ops made
+        nine), with its own learning rate as its solo Adam has it. An inactive member is
+        not touched at all (nor its step count), so its next step is its own."""
         b1, b2 = self.betas
         step = self.steps[net]
-        if mask is None:
-            step.add_(1)
-        else:
-            step.add_(mask.to(step.dtype))
+        step.add_(1 if all(active) else self._mask(active).to(step.dtype))
+        # The fused kernel walks memory linearly: a transposed gradient (bmm's) is copied.
+        rows = [g.contiguous().unbind(0) for g in grads]
+        for k, on in enumerate(active):
+            if on:
+                p, m, v = self._rows[net][k]
+                torch._fused_adam_(p, [g[k] for g in rows], m, v, [], [step[k]] * len(p),
+                                   lr=self.lr_host[net][k], beta1=b1, beta2=b2,
+                                   weight_decay=0.0, eps=self.eps, amsgrad=False,
+                                   maximize=False)
+
+    @torch.no_grad()
+    def _soft_update_members(self, active: Sequence[bool]) -> None:
+        """Eager Polyak step θ' ← τθ + (1 − τ)θ' (Eq. 10-11) of each active member's
+        targets, its solo ``_foreach_lerp_`` with its own τ; inactive members' stay."""
+        for k, on in enumerate(active):
+            if on:
+                torch._foreach_lerp_(self._target_rows[k], self._param_rows[k],
+                                     self.tau_host[k])
+
+    @torch.no_grad()
+    def _adam_stacked(self, net: str, grads: list[Tensor], mask: Tensor) -> None:
+        """Adam of all members over the stacked tensors, for the compiled update (inductor
+        fuses it into a pass or two): :func:`egac.algos.functional.adam_step`'s arithmetic
+        with each member's learning rate (``(K,)``, the bias corrections in float64, as
+        there), kept only where ``mask`` (``(K,)`` bool) is set."""
+        b1, b2 = self.betas
+        step = self.steps[net]
+        step.copy_(step + mask.to(step.dtype))
         t64 = step.to(torch.float64)
         step_size = (self.lr[net] / (1.0 - b1 ** t64)).to(torch.float32)
         bc2_sqrt = (1.0 - b2 ** t64).sqrt().to(torch.float32)
-        for p, g, m, v in zip(self.params[net], grads, self.exp_avg[net], self.exp_avg_sq[net],
-                              strict=True):
+        for i, p in enumerate(self.params[net]):
+            g, m, v = grads[i], self.exp_avg[net][i], self.exp_avg_sq[net][i]
             shape = (-1,) + (1,) * (p.dim() - 1)
-            if mask is None:
-                m.lerp_(g, 1.0 - b1)
-                v.mul_(b2).addcmul_(g, g, value=1.0 - b2)
-                p.sub_(step_size.view(shape)
-                       * (m / (v.sqrt() / bc2_sqrt.view(shape)).add_(self.eps)))
-                continue
             m_new = m.lerp(g, 1.0 - b1)
             v_new = (v * b2).addcmul_(g, g, value=1.0 - b2)
             p_new = p - step_size.view(shape) * (m_new / (v_new.sqrt()
@@ -328,36 +359,58 @@ class PopulationLearner:
             p.copy_(self._keep(mask, p_new, p))
 
     @torch.no_grad()
-    def _soft_update(self, mask: Tensor | None) -> None:
-        """Polyak step θ' ← τθ + (1 − τ)θ' of every target, each member with its τ (Eq. 10-11);
-        inactive members' targets stay."""
+    def _soft_update_stacked(self, mask: Tensor) -> None:
+        """Polyak step of all members' targets over the stacked tensors, each member with
+        its τ (``(K,)``), kept only where ``mask`` is set (for the compiled update)."""
         for net in ("actor", "critic"):
-            for t, p in zip(self.targets[net], self.params[net], strict=True):
-                tau = self.tau.view((-1,) + (1,) * (p.dim() - 1))
-                if mask is None:
-                    t.lerp_(p, tau)
-                else:
-                    t.copy_(self._keep(mask, t.lerp(p, tau), t))
+            for i, p in enumerate(self.params[net]):
+                t = self.targets[net][i]
+                t.copy_(self._keep(mask, t.lerp(p, self.tau.view((-1,) + (1,) * (p.dim() - 1))),
+                                   t))
+
+    def _compiled_update(self, mask: Tensor, batch: Batch, tin: tuple[Tensor, ...]
+                         ) -> tuple[Tensor, Tensor]:
+        """The whole update of all members as one graph (``algo.compile``): critic step,
+        actor step on the stepped critic, Polyak step, each masked by ``mask``."""
+        grads, loss_q = self._critic_grads(self.params["critic"], self.targets["actor"],
+                                           self.targets["critic"], batch)
+        self._adam_stacked("critic", grads, mask)
+        critic_now = [p.detach() for p in self.params["critic"]]
+        grads, loss_pi = self._actor_grads(self.params["actor"], critic_now, batch.obs, tin)
+        self._adam_stacked("actor", grads, mask)
+        self._soft_update_stacked(mask)
+        return loss_q.detach(), loss_pi.detach()
 
     def update(self, batch: Batch, global_step: int,
                active: Sequence[bool] | None = None) -> dict[str, Tensor]:
         """One DDPG update of the ``active`` members (all when ``None``; class doc), as
         :meth:`egac.algos.td3.TD3._update` orders it: critic step, actor step on the
         stepped critic, Polyak step (Eq. 6-11). Detached ``(K,)`` metrics, 0 for the
-        inactive members (so that summing them over updates stays finite)."""
+        inactive members (so that summing them over updates stays finite).
+
+        Compiled (``algo.compile``), the update is one graph whose inputs are all tensors
+        (the activity mask too, all ``True`` when ``None``), so neither the members'
+        scalars nor which of them are active make a second graph; uncompiled, the
+        gradients are one batched computation and Adam and Polyak steps run member by
+        member on their rows (:meth:`_adam_members`)."""
         active = [True] * self.k if active is None else list(active)
         mask = self._mask(active)
         tin = self._guide_inputs(batch, global_step, active)
-        grads, loss_q = self._critic_step(self.params["critic"], self.targets["actor"],
-                                          self.targets["critic"], batch)
-        self._adam("critic", grads, mask)
-        critic_now = [p.detach() for p in self.params["critic"]]
-        grads, loss_pi = self._actor_step(self.params["actor"], critic_now, batch.obs, tin)
-        self._adam("actor", grads, mask)
-        self._soft_update(mask)
+        if self._update_step.compiled:
+            loss_q, loss_pi = self._update_step(
+                self._all_active if mask is None else mask, batch, tin)
+        else:
+            grads, loss_q = self._critic_grads(self.params["critic"], self.targets["actor"],
+                                               self.targets["critic"], batch)
+            self._adam_members("critic", grads, active)
+            critic_now = [p.detach() for p in self.params["critic"]]
+            grads, loss_pi = self._actor_grads(self.params["actor"], critic_now, batch.obs,
+                                               tin)
+            self._adam_members("actor", grads, active)
+            self._soft_update_members(active)
+            loss_q, loss_pi = loss_q.detach(), loss_pi.detach()
         for k, a in enumerate(active):
             self.n_updates[k] += a
-        loss_q, loss_pi = loss_q.detach(), loss_pi.detach()
         self._last_actor_loss = self._keep(mask, loss_pi, self._last_actor_loss)
         if mask is not None:
             loss_q, loss_pi = (torch.where(mask, x, torch.zeros_like(x)) for x in (loss_q, loss_pi))
