@@ -459,3 +459,28 @@ def test_a_bf16_population_update_is_each_members_bf16_solo_update() -> None:
             assert got[name].dtype == torch.float32
             torch.testing.assert_close(got[name][k], v, rtol=1e-2, atol=2e-3)
     assert all(p.dtype == torch.float32 for p in pop.params["actor"] + pop.exp_avg["critic"])
+
+
+def test_the_compiled_update_is_one_graph_for_members_differing_in_scalars_and_masks(
+        ) -> None:
+    members = [["seed=1", "algo.lr_actor=3e-3", "algo.gamma=0.9", "algo.tau=0.01"],
+               ["seed=2", "algo.arc.eta_cap=0.5", "algo.lr_critic=2e-3"],
+               ["seed=3", "algo.encourager.theta_e=[0.3,0.1]", "algo.tau=0.02"]]
+    cfgs = [compose_config(["+algo=egac", *TINY, *m]) for m in members]
+    compiled = PopulationLearner([dataclasses.replace(c, algo=dataclasses.replace(
+        c.algo, compile=True)) for c in cfgs], 9, 3, 0.05, torch.device("cpu"), "bmm")
+    eager = PopulationLearner(cfgs, 9, 3, 0.05, torch.device("cpu"), "bmm")
+    torch._dynamo.reset()
+    counters = torch._dynamo.utils.counters
+    before = counters["stats"]["unique_graphs"]
+    gen = torch.Generator().manual_seed(0)
+    for step, active in enumerate([None, None, [True, False, True], [False, True, True]]):
+        batch = _batch(gen)
+        got = compiled.update(batch, step, active)
+        want = eager.update(batch, step, active)
+        for name in want:
+            torch.testing.assert_close(got[name], want[name], rtol=1e-5, atol=1e-6)
+    assert compiled._update_step.compiled
+    assert counters["stats"]["unique_graphs"] - before == 1
+    for a, b in zip(_stacked_tensors(compiled), _stacked_tensors(eager), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
