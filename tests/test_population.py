@@ -110,7 +110,7 @@ def _final_learner(run_dir: Path) -> dict:
 
 
 def _assert_same_run(got: Path, want: Path, param_atol: float = 5e-3,
-                     final_eval: bool = True) -> None:
+                     final_eval: bool = True, eval_rtol: float = 2e-3) -> None:
     """Episodes (return, length) and final learner state equal to rounding: the parameter
     tolerance of tests/test_reference.py's training test. Inside K > 1 the products are
     batched (other blocking, ~1e-8 per update) and a few hundred updates of acting on
@@ -118,7 +118,8 @@ def _assert_same_run(got: Path, want: Path, param_atol: float = 5e-3,
     Adam turns rounding on near-zero gradients into whole ±lr steps, so the parameters
     then drift by some tens of lr (``param_atol``). The update itself is pinned tightly
     by test_stacked_update_is_each_members_solo_update. With ``final_eval``, the
-    ``final_eval.csv`` too (:func:`_assert_same_final_eval`)."""
+    ``final_eval.csv`` too (:func:`_assert_same_final_eval`, relative tolerance
+    ``eval_rtol``)."""
     a, b = _episodes(got), _episodes(want)
     assert len(a) == len(b) > 0
     assert (a["length"].to_numpy() == b["length"].to_numpy()).all()
@@ -129,10 +130,10 @@ def _assert_same_run(got: Path, want: Path, param_atol: float = 5e-3,
     worst = max(((flat_a[n] - t).abs().max().item(), n) for n, t in flat_b.items())
     assert worst[0] <= param_atol, f"{worst[1]} differs by {worst[0]:.2e}"
     if final_eval:
-        _assert_same_final_eval(got, want)
+        _assert_same_final_eval(got, want, eval_rtol)
 
 
-def _assert_same_final_eval(got: Path, want: Path) -> None:
+def _assert_same_final_eval(got: Path, want: Path, rtol: float = 2e-3) -> None:
     """The member's final evaluation is its solo run's: same table, numbers to rounding."""
     a, b = pd.read_csv(got / "final_eval.csv"), pd.read_csv(want / "final_eval.csv")
     assert list(a.columns) == list(b.columns) and len(a) == len(b) == 3
@@ -140,7 +141,7 @@ def _assert_same_final_eval(got: Path, want: Path) -> None:
         if not pd.api.types.is_numeric_dtype(b[col]):
             assert list(a[col]) == list(b[col])
         else:
-            np.testing.assert_allclose(a[col], b[col], rtol=2e-3, atol=1e-4, err_msg=col)
+            np.testing.assert_allclose(a[col], b[col], rtol=rtol, atol=1e-4, err_msg=col)
 
 
 def _solo(cfg, run_dir: Path) -> Path:
@@ -198,7 +199,10 @@ def egac_population(tmp_path_factory: pytest.TempPathFactory) -> tuple[list, lis
 def test_member_inside_four_is_the_member_alone(egac_population, tmp_path: Path,
                                                 k: int) -> None:
     cfgs, dirs = egac_population
-    _assert_same_run(dirs[k], _solo(cfgs[k], tmp_path / "solo"), param_atol=0.15)
+    # Parameters that may drift by 0.15 (the batched products' and the fused Adam's
+    # rounding, grown over 300 steps) give a final evaluation equal to ~1%, not 0.2%.
+    _assert_same_run(dirs[k], _solo(cfgs[k], tmp_path / "solo"), param_atol=0.15,
+                     eval_rtol=2e-2)
 
 
 def test_member_checkpoint_loads_as_a_solo_learner(egac_population) -> None:
