@@ -488,3 +488,39 @@ def test_the_compiled_update_is_one_graph_for_members_differing_in_scalars_and_m
     assert counters["stats"]["unique_graphs"] - before == 1
     for a, b in zip(_stacked_tensors(compiled), _stacked_tensors(eager), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
+
+
+ACTING_MEMBERS = [["seed=1"],
+                  ["seed=2", "algo.noise=gaussian", "algo.noise_scale=0.01",
+                   "algo.learning_starts=80"],
+                  ["seed=3", "algo.arc.cutoff_step=100", "algo.arc.schedule=linear"],
+                  ["seed=2", "algo.arc.eta_cap=0.5", "algo.encourager.theta_e=[0.3,0.1]",
+                   "algo.noise_scale=0"]]
+
+
+@pytest.mark.parametrize("algo", ["egac", "ddpg"])
+def test_batched_acting_is_each_members_solo_act(algo: str) -> None:
+    # Warm-ups end at 64 and 80, one guide's cap decays to its cutoff at 100.
+    guide = algo == "egac"
+    cfgs = [compose_config([f"+algo={algo}", *TINY,
+                            *(m if guide else [o for o in m if ".arc." not in o
+                                               and ".encourager." not in o])])
+            for m in ACTING_MEMBERS]
+    pop = PopulationLearner(cfgs, 9, 3, 0.05, torch.device("cpu"), "bmm")
+    solos = [ALGOS[algo].learner(9, 3, 0.05, c.algo, "cpu", c.seed) for c in cfgs]
+    gen = torch.Generator().manual_seed(0)
+    for step in (0, 50, 64, 70, 80, 90, 100, 120):
+        obs = 0.1 * torch.randn(4, 2, 9, generator=gen)
+        acting = [True, True, True, step < 90]  # member 3 frozen from step 90 on
+        got = pop.act(obs, step, acting)
+        for k, solo in enumerate(solos):
+            if not acting[k]:
+                assert (got[k] == 0).all()
+                continue
+            want = solo.act(obs[k], step)
+            exact = step < (80 if k == 1 else 64)  # warm-up draws: bit for bit
+            torch.testing.assert_close(got[k], want, rtol=0, atol=0 if exact else 1e-7)
+            a, b = pop.act_metrics(k), solo.act_metrics()
+            assert a.keys() == b.keys()
+            for name in b:
+                torch.testing.assert_close(a[name], b[name], rtol=0, atol=1e-6)

@@ -52,10 +52,12 @@ from torch.utils._pytree import tree_map
 from egac.algos.ddpg import DDPG
 from egac.algos.egac import EgAC
 from egac.algos.functional import Step, in_precision
+from egac.algos.guide import joint_blend
 from egac.algos.td3 import compute_loss_pi, compute_loss_q, compute_q_target
 from egac.buffer import Batch
 from egac.checks import ConfigError
 from egac.config import ALGOS, Config
+from egac.sim.obs import arm_position
 
 POPULATION_ALGOS = ("ddpg", "egac")
 """The learners a population trains (TD3 and SAC not yet)."""
@@ -187,6 +189,16 @@ class PopulationLearner:
         """Each member's update count (its solo learner's ``n_updates``)."""
         self._last_actor_loss = torch.zeros(k, device=device)
         self._masks: dict[tuple[bool, ...], Tensor] = {}
+        self._act_masks: dict[tuple[bool, ...], Tensor] = {}
+        self.action_bound = float(action_bound)
+        self._obs_scale = first.actor.obs_scale
+        self._learning_starts = [c.algo.learning_starts for c in cfgs]
+        self._noise_uniform = [c.algo.noise == "uniform" for c in cfgs]
+        self._noise_scale = [float(c.algo.noise_scale) for c in cfgs]
+        self._noise_scale_t = torch.tensor(self._noise_scale, **f32).view(-1, 1, 1)
+        self._eta_sum = torch.zeros(k, device=device)
+        self._share_sum = torch.zeros(k, device=device)
+        self._act_count = [0] * k
 
     def _stack(self, per_member: list[list[Tensor]]) -> list[Tensor]:
         """Stack member tensors ``i`` into ``(K, ...)`` and make each member's tensor a view
@@ -200,14 +212,98 @@ class PopulationLearner:
         return stacked
 
     # ------------------------------------------------------------------------ acting
+    @torch.no_grad()
     def act(self, obs: Tensor, global_step: int,
             acting: Sequence[bool] | None = None) -> Tensor:
         """Each member's own action on its envs: ``(K, n, obs_dim) -> (K, n, act_dim)``;
         zeros for members not ``acting`` (frozen ones: their NaN actor must not drive
-        their envs, and their generators are no one's concern any more)."""
-        return torch.stack([m.act(obs[k], global_step) if acting is None or acting[k]
-                            else obs.new_zeros(obs.shape[1], self.act_dim)
-                            for k, m in enumerate(self.members)])
+        their envs, and their generators are no one's concern any more).
+
+        What member k's solo ``act`` computes, batched: μ(s) of every member in one
+        chain of batched products over the stacked actor weights (the solo actor's eval
+        forward, :meth:`egac.nets.Actor.act`; ``baddbmm`` for its ``addmm``, so equal to
+        rounding); each member's draws from its own generators, in its solo order — the
+        warm-up action before its own ``learning_starts``, else its noise g(t), and for
+        Eg-ac η at its own cap (:meth:`egac.algos.guide.ARC.sample`); each Eg-ac member's
+        own encourager (its state of e(k−1)); then the blend of Eq. 4 over all K·n rows
+        at once, kept for the members whose guide is on at this step."""
+        k, n = self.k, obs.shape[1]
+        acting = [True] * k if acting is None else list(acting)
+        warm = [a and global_step < s for a, s in zip(acting, self._learning_starts,
+                                                      strict=True)]
+        policy = [a and not w for a, w in zip(acting, warm, strict=True)]
+        draws = []
+        for i, d in enumerate(self.ddpgs):
+            if warm[i] or (policy[i] and self._noise_scale[i] != 0.0):
+                draw = torch.rand if warm[i] or self._noise_uniform[i] else torch.randn
+                draws.append(draw(n, self.act_dim, generator=d.generator, device=self.device))
+            else:
+                draws.append(obs.new_zeros(n, self.act_dim))
+        u = torch.stack(draws)
+        two = 2.0 * u - 1.0
+        a_mu = two * self.action_bound  # the warm-up action
+        if any(policy):
+            mu = self._actor_act(obs)
+            noise = torch.where(self._host_mask(self._noise_uniform), two * self._noise_scale_t,
+                                self._noise_scale_t * u)
+            a_mu = torch.where(self._host_mask(warm), a_mu,
+                               (mu + noise).clamp_(-self.action_bound, self.action_bound))
+        a = a_mu
+        if self._blend is not None:
+            a = self._guided(obs, a_mu, global_step, acting)
+        return torch.where(self._host_mask(acting), a, torch.zeros_like(a))
+
+    def _actor_act(self, obs: Tensor) -> Tensor:
+        """μ(s) of every member ``(K, n, act_dim)``, :meth:`egac.nets.Actor.act` with
+        ``baddbmm`` over the stacked weights."""
+        ps = self.params["actor"]
+        h = obs / self._obs_scale
+        for i in range(0, len(ps) - 2, 2):
+            h = torch.baddbmm(ps[i + 1].unsqueeze(1), h, ps[i].transpose(1, 2)).relu_()
+        h = torch.baddbmm(ps[-1].unsqueeze(1), h, ps[-2].transpose(1, 2))
+        return h.tanh_().mul_(self.action_bound)
+
+    def _guided(self, obs: Tensor, a_mu: Tensor, global_step: int,
+                acting: Sequence[bool]) -> Tensor:
+        """Eg-ac's executed action A = a^μ ⊕ a^E (Eq. 4) of every acting member, as
+        :meth:`egac.algos.egac.EgAC.act` makes it, and its ``guide/*`` sums."""
+        k, n = self.k, obs.shape[1]
+        a_e, eta, on = [], [], []
+        zero_eta = obs.new_zeros(n, 5)
+        for i, m in enumerate(self.members):
+            if not acting[i]:
+                a_e.append(obs.new_zeros(n, self.act_dim))
+                eta.append(zero_eta)
+                on.append(False)
+                continue
+            a_e.append(m.encourager(obs[i]))  # keeps e(k) for ė at the next step
+            cap = m.arc.cap_at(global_step)
+            on.append(cap != 0.0)
+            eta.append(m.arc.sample(n, cap, obs.device, obs.dtype) if cap != 0.0
+                       else zero_eta)
+        if not any(on):
+            return a_mu
+        a_e_t, eta_t = torch.stack(a_e), torch.stack(eta)
+        on_t = self._host_mask(on)
+        a = torch.where(on_t, joint_blend(arm_position(obs), a_mu, a_e_t, eta_t,
+                                          self.action_bound), a_mu)
+        # As EgAC._record: η's mean and the encourager's share of A, per member.
+        d = a_e_t - a_mu
+        share = ((a - a_mu) * d).sum(-1) / (d * d).sum(-1).clamp_min(1e-12)
+        on_f = on_t.view(k).to(obs.dtype)
+        self._eta_sum += eta_t.mean((1, 2)) * on_f
+        self._share_sum += share.clamp(0.0, 1.0).mean(-1) * on_f
+        for i, o in enumerate(on):
+            self._act_count[i] += o
+        return a
+
+    def _host_mask(self, values: Sequence[bool]) -> Tensor:
+        """A host ``(K,)`` bool pattern as a ``(K, 1, 1)`` device tensor, cached (the
+        patterns change a few times a run, so the copy to the device is rare)."""
+        key = tuple(bool(v) for v in values)
+        if key not in self._act_masks:
+            self._act_masks[key] = torch.tensor(key, device=self.device).view(-1, 1, 1)
+        return self._act_masks[key]
 
     # ---------------------------------------------------------------------- learning
     def _fn(self, net: str, params: list[Tensor], target: bool = False) -> Callable[..., Any]:
@@ -437,8 +533,17 @@ class PopulationLearner:
         self._last_actor_loss[k] = d._last_actor_loss.to(self.device)
 
     def act_metrics(self, k: int) -> dict[str, Tensor]:
-        """Member ``k``'s acting metrics since the last call (Eg-ac's ``guide/*``)."""
-        return self.members[k].act_metrics()
+        """Member ``k``'s acting metrics since the last call (Eg-ac's ``guide/*``, as
+        :meth:`egac.algos.egac.EgAC.act_metrics` gives them; none for DDPG)."""
+        if self._blend is None:
+            return {}
+        count = max(self._act_count[k], 1)
+        out = {"guide/eta_mean": (self._eta_sum[k] / count).detach(),
+               "guide/encourager_share": (self._share_sum[k] / count).detach()}
+        self._eta_sum[k] = 0.0
+        self._share_sum[k] = 0.0
+        self._act_count[k] = 0
+        return out
 
 
 def _fields(batch: Batch) -> tuple[Tensor, ...]:
