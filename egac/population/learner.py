@@ -6,8 +6,11 @@ then its parameters, target copies and Adam moments are *moved into* tensors sta
 a leading member axis: the member's own tensors become views of row k. The member objects
 stay whole and current, so
 
-- acting is each member's own ``act`` (its warm-up draws, exploration noise g(t) and, for
-  Eg-ac, the blend of Eq. 4, from its own generators: member k acts as its solo learner);
+- acting (:meth:`PopulationLearner.act`) is every member's solo ``act`` batched: one
+  actor forward over the stacked weights, each member's warm-up draws, exploration noise
+  g(t) and, for Eg-ac, η from its own generators and a^E from its own encourager, then
+  the blend of Eq. 4 over all members' rows at once (member k acts as its solo learner,
+  to the rounding of a batched product);
 - a member's checkpoint state is its own ``state_dict()``
   (:meth:`PopulationLearner.member_state_dict`), the solo format that ``resume=`` and
   :func:`egac.evaluate.load_policy` load.
@@ -25,14 +28,16 @@ one computation over the stacked tensors, with the learners' own loss functions
 
 What stays per member in Python: the draws from member generators (a generator is one
 stream) — batch indices (egac/population/buffer.py), exploration noise and Eg-ac's η and
-encourager inputs for the update. Scalars the batched update uses are ``(K,)`` tensors
-(``lr_actor``, ``lr_critic``, ``gamma``, ``tau``), so members may differ without a
-recompile; the others (``noise`` and ``noise_scale``, θᴱ, ``eta_cap``, ``cutoff_step``,
-the ARC ``schedule``, HRLP's ``mode`` and gains, ``learning_starts`` for the warm-up
-actions) live in each member's own objects, used by its uncompiled acting, reward
-shaping and draws. Which members take an update is an activity mask (class doc): a
-member warming up to its own ``learning_starts`` or frozen after a failure is left
-exactly as it is.
+encourager inputs — and, uncompiled, the Adam and Polyak steps (one fused
+``torch._fused_adam_`` and one ``_foreach_lerp_`` call per member on its rows, skipped for
+an inactive member). Scalars the batched computations use are ``(K,)`` tensors
+(``lr_actor``, ``lr_critic``, ``gamma``, ``tau``, ``noise_scale``), so members may differ
+without a recompile; compiled, the whole update (gradients, Adam, Polyak) is one graph
+with the activity mask as a tensor input. The others (θᴱ, ``eta_cap``, ``cutoff_step``,
+the ARC ``schedule``, HRLP's ``mode`` and gains, ``learning_starts``) live in each
+member's own objects, used by the uncompiled acting, reward shaping and draws. Which
+members take an update is an activity mask (class doc): a member warming up to its own
+``learning_starts`` or frozen after a failure is left exactly as it is.
 
 Dropout is refused: it draws from the global torch RNG, one stream that K members cannot
 split, so a member's dropout masks would depend on K and on its neighbours.
@@ -111,10 +116,10 @@ class PopulationLearner:
     this update. An inactive member — one still warming up to its own
     ``algo.learning_starts``, or one frozen after going non-finite — draws nothing from
     its generators, and its parameters, targets, Adam moments and step count are left
-    exactly as they were (``torch.where`` over the ``(K,)`` mask: a NaN member's gradients
+    exactly as they were: uncompiled, its Adam and Polyak steps are not run; compiled,
+    ``torch.where`` over the ``(K,)`` mask keeps its old values (a NaN member's gradients
     cannot leak into them, as ``0 · NaN`` would in a masked lerp). The mask is on the host
-    because which generators draw is decided in Python; all members active takes the
-    unmasked arithmetic, which selects the very same numbers.
+    because which generators draw is decided in Python.
     """
 
     def __init__(self, cfgs: Sequence[Config], obs_dim: int, act_dim: int,

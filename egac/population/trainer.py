@@ -26,8 +26,7 @@ floating-point rounding, whatever K and its neighbours:
 
 Not done yet (issue 12): the Hydra launcher (``hydra/launcher=population``, in
 hydra_plugins/) and its grouping of a sweep into populations; bf16 products; TD3 and SAC
-members; batched acting (each member acts with its own learner's ``act``, a Python loop);
-callbacks (the solo trainer's ``on_step``/``on_log``/``on_checkpoint``); splitting a
+members; callbacks (the solo trainer's ``on_step``/``on_log``/``on_checkpoint``); splitting a
 population that would not fit memory.
 """
 
