@@ -110,7 +110,7 @@ def _final_learner(run_dir: Path) -> dict:
 
 
 def _assert_same_run(got: Path, want: Path, param_atol: float = 5e-3,
-                     final_eval: bool = True) -> None:
+                     final_eval: bool = True, eval_rtol: float = 2e-3) -> None:
     """Episodes (return, length) and final learner state equal to rounding: the parameter
     tolerance of tests/test_reference.py's training test. Inside K > 1 the products are
     batched (other blocking, ~1e-8 per update) and a few hundred updates of acting on
@@ -118,7 +118,8 @@ def _assert_same_run(got: Path, want: Path, param_atol: float = 5e-3,
     Adam turns rounding on near-zero gradients into whole ±lr steps, so the parameters
     then drift by some tens of lr (``param_atol``). The update itself is pinned tightly
     by test_stacked_update_is_each_members_solo_update. With ``final_eval``, the
-    ``final_eval.csv`` too (:func:`_assert_same_final_eval`)."""
+    ``final_eval.csv`` too (:func:`_assert_same_final_eval`, relative tolerance
+    ``eval_rtol``)."""
     a, b = _episodes(got), _episodes(want)
     assert len(a) == len(b) > 0
     assert (a["length"].to_numpy() == b["length"].to_numpy()).all()
@@ -129,10 +130,10 @@ def _assert_same_run(got: Path, want: Path, param_atol: float = 5e-3,
     worst = max(((flat_a[n] - t).abs().max().item(), n) for n, t in flat_b.items())
     assert worst[0] <= param_atol, f"{worst[1]} differs by {worst[0]:.2e}"
     if final_eval:
-        _assert_same_final_eval(got, want)
+        _assert_same_final_eval(got, want, eval_rtol)
 
 
-def _assert_same_final_eval(got: Path, want: Path) -> None:
+def _assert_same_final_eval(got: Path, want: Path, rtol: float = 2e-3) -> None:
     """The member's final evaluation is its solo run's: same table, numbers to rounding."""
     a, b = pd.read_csv(got / "final_eval.csv"), pd.read_csv(want / "final_eval.csv")
     assert list(a.columns) == list(b.columns) and len(a) == len(b) == 3
@@ -140,7 +141,7 @@ def _assert_same_final_eval(got: Path, want: Path) -> None:
         if not pd.api.types.is_numeric_dtype(b[col]):
             assert list(a[col]) == list(b[col])
         else:
-            np.testing.assert_allclose(a[col], b[col], rtol=2e-3, atol=1e-4, err_msg=col)
+            np.testing.assert_allclose(a[col], b[col], rtol=rtol, atol=1e-4, err_msg=col)
 
 
 def _solo(cfg, run_dir: Path) -> Path:
@@ -198,7 +199,10 @@ def egac_population(tmp_path_factory: pytest.TempPathFactory) -> tuple[list, lis
 def test_member_inside_four_is_the_member_alone(egac_population, tmp_path: Path,
                                                 k: int) -> None:
     cfgs, dirs = egac_population
-    _assert_same_run(dirs[k], _solo(cfgs[k], tmp_path / "solo"), param_atol=0.15)
+    # Parameters that may drift by 0.15 (the batched products' and the fused Adam's
+    # rounding, grown over 300 steps) give a final evaluation equal to ~1%, not 0.2%.
+    _assert_same_run(dirs[k], _solo(cfgs[k], tmp_path / "solo"), param_atol=0.15,
+                     eval_rtol=2e-2)
 
 
 def test_member_checkpoint_loads_as_a_solo_learner(egac_population) -> None:
@@ -459,3 +463,64 @@ def test_a_bf16_population_update_is_each_members_bf16_solo_update() -> None:
             assert got[name].dtype == torch.float32
             torch.testing.assert_close(got[name][k], v, rtol=1e-2, atol=2e-3)
     assert all(p.dtype == torch.float32 for p in pop.params["actor"] + pop.exp_avg["critic"])
+
+
+def test_the_compiled_update_is_one_graph_for_members_differing_in_scalars_and_masks(
+        ) -> None:
+    members = [["seed=1", "algo.lr_actor=3e-3", "algo.gamma=0.9", "algo.tau=0.01"],
+               ["seed=2", "algo.arc.eta_cap=0.5", "algo.lr_critic=2e-3"],
+               ["seed=3", "algo.encourager.theta_e=[0.3,0.1]", "algo.tau=0.02"]]
+    cfgs = [compose_config(["+algo=egac", *TINY, *m]) for m in members]
+    compiled = PopulationLearner([dataclasses.replace(c, algo=dataclasses.replace(
+        c.algo, compile=True)) for c in cfgs], 9, 3, 0.05, torch.device("cpu"), "bmm")
+    eager = PopulationLearner(cfgs, 9, 3, 0.05, torch.device("cpu"), "bmm")
+    torch._dynamo.reset()
+    counters = torch._dynamo.utils.counters
+    before = counters["stats"]["unique_graphs"]
+    gen = torch.Generator().manual_seed(0)
+    for step, active in enumerate([None, None, [True, False, True], [False, True, True]]):
+        batch = _batch(gen)
+        got = compiled.update(batch, step, active)
+        want = eager.update(batch, step, active)
+        for name in want:
+            torch.testing.assert_close(got[name], want[name], rtol=1e-5, atol=1e-6)
+    assert compiled._update_step.compiled
+    assert counters["stats"]["unique_graphs"] - before == 1
+    for a, b in zip(_stacked_tensors(compiled), _stacked_tensors(eager), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
+
+
+ACTING_MEMBERS = [["seed=1"],
+                  ["seed=2", "algo.noise=gaussian", "algo.noise_scale=0.01",
+                   "algo.learning_starts=80"],
+                  ["seed=3", "algo.arc.cutoff_step=100", "algo.arc.schedule=linear"],
+                  ["seed=2", "algo.arc.eta_cap=0.5", "algo.encourager.theta_e=[0.3,0.1]",
+                   "algo.noise_scale=0"]]
+
+
+@pytest.mark.parametrize("algo", ["egac", "ddpg"])
+def test_batched_acting_is_each_members_solo_act(algo: str) -> None:
+    # Warm-ups end at 64 and 80, one guide's cap decays to its cutoff at 100.
+    guide = algo == "egac"
+    cfgs = [compose_config([f"+algo={algo}", *TINY,
+                            *(m if guide else [o for o in m if ".arc." not in o
+                                               and ".encourager." not in o])])
+            for m in ACTING_MEMBERS]
+    pop = PopulationLearner(cfgs, 9, 3, 0.05, torch.device("cpu"), "bmm")
+    solos = [ALGOS[algo].learner(9, 3, 0.05, c.algo, "cpu", c.seed) for c in cfgs]
+    gen = torch.Generator().manual_seed(0)
+    for step in (0, 50, 64, 70, 80, 90, 100, 120):
+        obs = 0.1 * torch.randn(4, 2, 9, generator=gen)
+        acting = [True, True, True, step < 90]  # member 3 frozen from step 90 on
+        got = pop.act(obs, step, acting)
+        for k, solo in enumerate(solos):
+            if not acting[k]:
+                assert (got[k] == 0).all()
+                continue
+            want = solo.act(obs[k], step)
+            exact = step < (80 if k == 1 else 64)  # warm-up draws: bit for bit
+            torch.testing.assert_close(got[k], want, rtol=0, atol=0 if exact else 1e-7)
+            a, b = pop.act_metrics(k), solo.act_metrics()
+            assert a.keys() == b.keys()
+            for name in b:
+                torch.testing.assert_close(a[name], b[name], rtol=0, atol=1e-6)

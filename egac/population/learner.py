@@ -6,8 +6,11 @@ then its parameters, target copies and Adam moments are *moved into* tensors sta
 a leading member axis: the member's own tensors become views of row k. The member objects
 stay whole and current, so
 
-- acting is each member's own ``act`` (its warm-up draws, exploration noise g(t) and, for
-  Eg-ac, the blend of Eq. 4, from its own generators: member k acts as its solo learner);
+- acting (:meth:`PopulationLearner.act`) is every member's solo ``act`` batched: one
+  actor forward over the stacked weights, each member's warm-up draws, exploration noise
+  g(t) and, for Eg-ac, η from its own generators and a^E from its own encourager, then
+  the blend of Eq. 4 over all members' rows at once (member k acts as its solo learner,
+  to the rounding of a batched product);
 - a member's checkpoint state is its own ``state_dict()``
   (:meth:`PopulationLearner.member_state_dict`), the solo format that ``resume=`` and
   :func:`egac.evaluate.load_policy` load.
@@ -25,14 +28,16 @@ one computation over the stacked tensors, with the learners' own loss functions
 
 What stays per member in Python: the draws from member generators (a generator is one
 stream) — batch indices (egac/population/buffer.py), exploration noise and Eg-ac's η and
-encourager inputs for the update. Scalars the batched update uses are ``(K,)`` tensors
-(``lr_actor``, ``lr_critic``, ``gamma``, ``tau``), so members may differ without a
-recompile; the others (``noise`` and ``noise_scale``, θᴱ, ``eta_cap``, ``cutoff_step``,
-the ARC ``schedule``, HRLP's ``mode`` and gains, ``learning_starts`` for the warm-up
-actions) live in each member's own objects, used by its uncompiled acting, reward
-shaping and draws. Which members take an update is an activity mask (class doc): a
-member warming up to its own ``learning_starts`` or frozen after a failure is left
-exactly as it is.
+encourager inputs — and, uncompiled, the Adam and Polyak steps (one fused
+``torch._fused_adam_`` and one ``_foreach_lerp_`` call per member on its rows, skipped for
+an inactive member). Scalars the batched computations use are ``(K,)`` tensors
+(``lr_actor``, ``lr_critic``, ``gamma``, ``tau``, ``noise_scale``), so members may differ
+without a recompile; compiled, the whole update (gradients, Adam, Polyak) is one graph
+with the activity mask as a tensor input. The others (θᴱ, ``eta_cap``, ``cutoff_step``,
+the ARC ``schedule``, HRLP's ``mode`` and gains, ``learning_starts``) live in each
+member's own objects, used by the uncompiled acting, reward shaping and draws. Which
+members take an update is an activity mask (class doc): a member warming up to its own
+``learning_starts`` or frozen after a failure is left exactly as it is.
 
 Dropout is refused: it draws from the global torch RNG, one stream that K members cannot
 split, so a member's dropout masks would depend on K and on its neighbours.
@@ -52,10 +57,12 @@ from torch.utils._pytree import tree_map
 from egac.algos.ddpg import DDPG
 from egac.algos.egac import EgAC
 from egac.algos.functional import Step, in_precision
+from egac.algos.guide import joint_blend
 from egac.algos.td3 import compute_loss_pi, compute_loss_q, compute_q_target
 from egac.buffer import Batch
 from egac.checks import ConfigError
 from egac.config import ALGOS, Config
+from egac.sim.obs import arm_position
 
 POPULATION_ALGOS = ("ddpg", "egac", "sac", "td3")
 """The learners a population trains: SAC and TD3 in egac/population/sac.py and td3.py."""
@@ -109,10 +116,10 @@ class PopulationLearner:
     this update. An inactive member — one still warming up to its own
     ``algo.learning_starts``, or one frozen after going non-finite — draws nothing from
     its generators, and its parameters, targets, Adam moments and step count are left
-    exactly as they were (``torch.where`` over the ``(K,)`` mask: a NaN member's gradients
+    exactly as they were: uncompiled, its Adam and Polyak steps are not run; compiled,
+    ``torch.where`` over the ``(K,)`` mask keeps its old values (a NaN member's gradients
     cannot leak into them, as ``0 · NaN`` would in a masked lerp). The mask is on the host
-    because which generators draw is decided in Python; all members active takes the
-    unmasked arithmetic, which selects the very same numbers.
+    because which generators draw is decided in Python.
     """
 
     def __init__(self, cfgs: Sequence[Config], obs_dim: int, act_dim: int,
@@ -169,13 +176,34 @@ class PopulationLearner:
         if impl == "bmm":
             self.stacked = {n: stacked_module(m, k) for n, m in self.nets.items()}
             self.stacked_targets = {n: stacked_module(m, k) for n, m in self.target_nets.items()}
-        compile_ = cfgs[0].algo.compile
-        self._critic_step = Step(self._critic_grads, "population critic update", compile_)
-        self._actor_step = Step(self._actor_grads, "population actor update", compile_)
+        self.lr_host = {"actor": [c.algo.lr_actor for c in cfgs],
+                        "critic": [c.algo.lr_critic for c in cfgs]}
+        self.tau_host = [c.algo.tau for c in cfgs]
+        # Each member's rows of the stacks (views), for the eager member-by-member steps.
+        self._rows = {net: [([x[i] for x in self.params[net]], [x[i] for x in self.exp_avg[net]],
+                             [x[i] for x in self.exp_avg_sq[net]]) for i in range(k)]
+                      for net in ("actor", "critic")}
+        self._param_rows = [[x[i] for net in ("actor", "critic") for x in self.params[net]]
+                            for i in range(k)]
+        self._target_rows = [[x[i] for net in ("actor", "critic") for x in self.targets[net]]
+                             for i in range(k)]
+        self._all_active = torch.ones(k, dtype=torch.bool, device=device)
+        self._update_step = Step(self._compiled_update, "population update",
+                                 cfgs[0].algo.compile)
         self.n_updates = [0] * k
         """Each member's update count (its solo learner's ``n_updates``)."""
         self._last_actor_loss = torch.zeros(k, device=device)
         self._masks: dict[tuple[bool, ...], Tensor] = {}
+        self._act_masks: dict[tuple[bool, ...], Tensor] = {}
+        self.action_bound = float(action_bound)
+        self._obs_scale = first.actor.obs_scale
+        self._learning_starts = [c.algo.learning_starts for c in cfgs]
+        self._noise_uniform = [c.algo.noise == "uniform" for c in cfgs]
+        self._noise_scale = [float(c.algo.noise_scale) for c in cfgs]
+        self._noise_scale_t = torch.tensor(self._noise_scale, **f32).view(-1, 1, 1)
+        self._eta_sum = torch.zeros(k, device=device)
+        self._share_sum = torch.zeros(k, device=device)
+        self._act_count = [0] * k
 
     def _stack(self, per_member: list[list[Tensor]]) -> list[Tensor]:
         """Stack member tensors ``i`` into ``(K, ...)`` and make each member's tensor a view
@@ -189,14 +217,98 @@ class PopulationLearner:
         return stacked
 
     # ------------------------------------------------------------------------ acting
+    @torch.no_grad()
     def act(self, obs: Tensor, global_step: int,
             acting: Sequence[bool] | None = None) -> Tensor:
         """Each member's own action on its envs: ``(K, n, obs_dim) -> (K, n, act_dim)``;
         zeros for members not ``acting`` (frozen ones: their NaN actor must not drive
-        their envs, and their generators are no one's concern any more)."""
-        return torch.stack([m.act(obs[k], global_step) if acting is None or acting[k]
-                            else obs.new_zeros(obs.shape[1], self.act_dim)
-                            for k, m in enumerate(self.members)])
+        their envs, and their generators are no one's concern any more).
+
+        What member k's solo ``act`` computes, batched: μ(s) of every member in one
+        chain of batched products over the stacked actor weights (the solo actor's eval
+        forward, :meth:`egac.nets.Actor.act`; ``baddbmm`` for its ``addmm``, so equal to
+        rounding); each member's draws from its own generators, in its solo order — the
+        warm-up action before its own ``learning_starts``, else its noise g(t), and for
+        Eg-ac η at its own cap (:meth:`egac.algos.guide.ARC.sample`); each Eg-ac member's
+        own encourager (its state of e(k−1)); then the blend of Eq. 4 over all K·n rows
+        at once, kept for the members whose guide is on at this step."""
+        k, n = self.k, obs.shape[1]
+        acting = [True] * k if acting is None else list(acting)
+        warm = [a and global_step < s for a, s in zip(acting, self._learning_starts,
+                                                      strict=True)]
+        policy = [a and not w for a, w in zip(acting, warm, strict=True)]
+        draws = []
+        for i, d in enumerate(self.ddpgs):
+            if warm[i] or (policy[i] and self._noise_scale[i] != 0.0):
+                draw = torch.rand if warm[i] or self._noise_uniform[i] else torch.randn
+                draws.append(draw(n, self.act_dim, generator=d.generator, device=self.device))
+            else:
+                draws.append(obs.new_zeros(n, self.act_dim))
+        u = torch.stack(draws)
+        two = 2.0 * u - 1.0
+        a_mu = two * self.action_bound  # the warm-up action
+        if any(policy):
+            mu = self._actor_act(obs)
+            noise = torch.where(self._host_mask(self._noise_uniform), two * self._noise_scale_t,
+                                self._noise_scale_t * u)
+            a_mu = torch.where(self._host_mask(warm), a_mu,
+                               (mu + noise).clamp_(-self.action_bound, self.action_bound))
+        a = a_mu
+        if self._blend is not None:
+            a = self._guided(obs, a_mu, global_step, acting)
+        return torch.where(self._host_mask(acting), a, torch.zeros_like(a))
+
+    def _actor_act(self, obs: Tensor) -> Tensor:
+        """μ(s) of every member ``(K, n, act_dim)``, :meth:`egac.nets.Actor.act` with
+        ``baddbmm`` over the stacked weights."""
+        ps = self.params["actor"]
+        h = obs / self._obs_scale
+        for i in range(0, len(ps) - 2, 2):
+            h = torch.baddbmm(ps[i + 1].unsqueeze(1), h, ps[i].transpose(1, 2)).relu_()
+        h = torch.baddbmm(ps[-1].unsqueeze(1), h, ps[-2].transpose(1, 2))
+        return h.tanh_().mul_(self.action_bound)
+
+    def _guided(self, obs: Tensor, a_mu: Tensor, global_step: int,
+                acting: Sequence[bool]) -> Tensor:
+        """Eg-ac's executed action A = a^μ ⊕ a^E (Eq. 4) of every acting member, as
+        :meth:`egac.algos.egac.EgAC.act` makes it, and its ``guide/*`` sums."""
+        k, n = self.k, obs.shape[1]
+        a_e, eta, on = [], [], []
+        zero_eta = obs.new_zeros(n, 5)
+        for i, m in enumerate(self.members):
+            if not acting[i]:
+                a_e.append(obs.new_zeros(n, self.act_dim))
+                eta.append(zero_eta)
+                on.append(False)
+                continue
+            a_e.append(m.encourager(obs[i]))  # keeps e(k) for ė at the next step
+            cap = m.arc.cap_at(global_step)
+            on.append(cap != 0.0)
+            eta.append(m.arc.sample(n, cap, obs.device, obs.dtype) if cap != 0.0
+                       else zero_eta)
+        if not any(on):
+            return a_mu
+        a_e_t, eta_t = torch.stack(a_e), torch.stack(eta)
+        on_t = self._host_mask(on)
+        a = torch.where(on_t, joint_blend(arm_position(obs), a_mu, a_e_t, eta_t,
+                                          self.action_bound), a_mu)
+        # As EgAC._record: η's mean and the encourager's share of A, per member.
+        d = a_e_t - a_mu
+        share = ((a - a_mu) * d).sum(-1) / (d * d).sum(-1).clamp_min(1e-12)
+        on_f = on_t.view(k).to(obs.dtype)
+        self._eta_sum += eta_t.mean((1, 2)) * on_f
+        self._share_sum += share.clamp(0.0, 1.0).mean(-1) * on_f
+        for i, o in enumerate(on):
+            self._act_count[i] += o
+        return a
+
+    def _host_mask(self, values: Sequence[bool]) -> Tensor:
+        """A host ``(K,)`` bool pattern as a ``(K, 1, 1)`` device tensor, cached (the
+        patterns change a few times a run, so the copy to the device is rare)."""
+        key = tuple(bool(v) for v in values)
+        if key not in self._act_masks:
+            self._act_masks[key] = torch.tensor(key, device=self.device).view(-1, 1, 1)
+        return self._act_masks[key]
 
     # ---------------------------------------------------------------------- learning
     def _fn(self, net: str, params: list[Tensor], target: bool = False) -> Callable[..., Any]:
@@ -297,28 +409,48 @@ class PopulationLearner:
         return torch.where(mask.view((-1,) + (1,) * (new.dim() - 1)), new, old)
 
     @torch.no_grad()
-    def _adam(self, net: str, grads: list[Tensor], mask: Tensor | None) -> None:
-        """:func:`egac.algos.functional.adam_step` for the active members at once, with
-        each member's learning rate (a ``(K,)`` tensor; the bias corrections in float64,
-        as there). An inactive member's step count stays, so its next step is its own."""
+    def _adam_members(self, net: str, grads: list[Tensor], active: Sequence[bool]) -> None:
+        """Eager Adam: each active member's step on its own rows, one ``torch._fused_adam_``
+        call per member (one pass over p, g, m, v, where the stacked element-wise ops made
+        nine), with its own learning rate as its solo Adam has it. An inactive member is
+        not touched at all (nor its step count), so its next step is its own."""
         b1, b2 = self.betas
         step = self.steps[net]
-        if mask is None:
-            step.add_(1)
-        else:
-            step.add_(mask.to(step.dtype))
+        step.add_(1 if all(active) else self._mask(active).to(step.dtype))
+        # The fused kernel walks memory linearly: a transposed gradient (bmm's) is copied.
+        rows = [g.contiguous().unbind(0) for g in grads]
+        for k, on in enumerate(active):
+            if on:
+                p, m, v = self._rows[net][k]
+                torch._fused_adam_(p, [g[k] for g in rows], m, v, [], [step[k]] * len(p),
+                                   lr=self.lr_host[net][k], beta1=b1, beta2=b2,
+                                   weight_decay=0.0, eps=self.eps, amsgrad=False,
+                                   maximize=False)
+
+    @torch.no_grad()
+    def _soft_update_members(self, active: Sequence[bool]) -> None:
+        """Eager Polyak step θ' ← τθ + (1 − τ)θ' (Eq. 10-11) of each active member's
+        targets, its solo ``_foreach_lerp_`` with its own τ; inactive members' stay."""
+        for k, on in enumerate(active):
+            if on:
+                torch._foreach_lerp_(self._target_rows[k], self._param_rows[k],
+                                     self.tau_host[k])
+
+    @torch.no_grad()
+    def _adam_stacked(self, net: str, grads: list[Tensor], mask: Tensor) -> None:
+        """Adam of all members over the stacked tensors, for the compiled update (inductor
+        fuses it into a pass or two): :func:`egac.algos.functional.adam_step`'s arithmetic
+        with each member's learning rate (``(K,)``, the bias corrections in float64, as
+        there), kept only where ``mask`` (``(K,)`` bool) is set."""
+        b1, b2 = self.betas
+        step = self.steps[net]
+        step.copy_(step + mask.to(step.dtype))
         t64 = step.to(torch.float64)
         step_size = (self.lr[net] / (1.0 - b1 ** t64)).to(torch.float32)
         bc2_sqrt = (1.0 - b2 ** t64).sqrt().to(torch.float32)
-        for p, g, m, v in zip(self.params[net], grads, self.exp_avg[net], self.exp_avg_sq[net],
-                              strict=True):
+        for i, p in enumerate(self.params[net]):
+            g, m, v = grads[i], self.exp_avg[net][i], self.exp_avg_sq[net][i]
             shape = (-1,) + (1,) * (p.dim() - 1)
-            if mask is None:
-                m.lerp_(g, 1.0 - b1)
-                v.mul_(b2).addcmul_(g, g, value=1.0 - b2)
-                p.sub_(step_size.view(shape)
-                       * (m / (v.sqrt() / bc2_sqrt.view(shape)).add_(self.eps)))
-                continue
             m_new = m.lerp(g, 1.0 - b1)
             v_new = (v * b2).addcmul_(g, g, value=1.0 - b2)
             p_new = p - step_size.view(shape) * (m_new / (v_new.sqrt()
@@ -328,36 +460,58 @@ class PopulationLearner:
             p.copy_(self._keep(mask, p_new, p))
 
     @torch.no_grad()
-    def _soft_update(self, mask: Tensor | None) -> None:
-        """Polyak step θ' ← τθ + (1 − τ)θ' of every target, each member with its τ (Eq. 10-11);
-        inactive members' targets stay."""
+    def _soft_update_stacked(self, mask: Tensor) -> None:
+        """Polyak step of all members' targets over the stacked tensors, each member with
+        its τ (``(K,)``), kept only where ``mask`` is set (for the compiled update)."""
         for net in ("actor", "critic"):
-            for t, p in zip(self.targets[net], self.params[net], strict=True):
-                tau = self.tau.view((-1,) + (1,) * (p.dim() - 1))
-                if mask is None:
-                    t.lerp_(p, tau)
-                else:
-                    t.copy_(self._keep(mask, t.lerp(p, tau), t))
+            for i, p in enumerate(self.params[net]):
+                t = self.targets[net][i]
+                t.copy_(self._keep(mask, t.lerp(p, self.tau.view((-1,) + (1,) * (p.dim() - 1))),
+                                   t))
+
+    def _compiled_update(self, mask: Tensor, batch: Batch, tin: tuple[Tensor, ...]
+                         ) -> tuple[Tensor, Tensor]:
+        """The whole update of all members as one graph (``algo.compile``): critic step,
+        actor step on the stepped critic, Polyak step, each masked by ``mask``."""
+        grads, loss_q = self._critic_grads(self.params["critic"], self.targets["actor"],
+                                           self.targets["critic"], batch)
+        self._adam_stacked("critic", grads, mask)
+        critic_now = [p.detach() for p in self.params["critic"]]
+        grads, loss_pi = self._actor_grads(self.params["actor"], critic_now, batch.obs, tin)
+        self._adam_stacked("actor", grads, mask)
+        self._soft_update_stacked(mask)
+        return loss_q.detach(), loss_pi.detach()
 
     def update(self, batch: Batch, global_step: int,
                active: Sequence[bool] | None = None) -> dict[str, Tensor]:
         """One DDPG update of the ``active`` members (all when ``None``; class doc), as
         :meth:`egac.algos.td3.TD3._update` orders it: critic step, actor step on the
         stepped critic, Polyak step (Eq. 6-11). Detached ``(K,)`` metrics, 0 for the
-        inactive members (so that summing them over updates stays finite)."""
+        inactive members (so that summing them over updates stays finite).
+
+        Compiled (``algo.compile``), the update is one graph whose inputs are all tensors
+        (the activity mask too, all ``True`` when ``None``), so neither the members'
+        scalars nor which of them are active make a second graph; uncompiled, the
+        gradients are one batched computation and Adam and Polyak steps run member by
+        member on their rows (:meth:`_adam_members`)."""
         active = [True] * self.k if active is None else list(active)
         mask = self._mask(active)
         tin = self._guide_inputs(batch, global_step, active)
-        grads, loss_q = self._critic_step(self.params["critic"], self.targets["actor"],
-                                          self.targets["critic"], batch)
-        self._adam("critic", grads, mask)
-        critic_now = [p.detach() for p in self.params["critic"]]
-        grads, loss_pi = self._actor_step(self.params["actor"], critic_now, batch.obs, tin)
-        self._adam("actor", grads, mask)
-        self._soft_update(mask)
+        if self._update_step.compiled:
+            loss_q, loss_pi = self._update_step(
+                self._all_active if mask is None else mask, batch, tin)
+        else:
+            grads, loss_q = self._critic_grads(self.params["critic"], self.targets["actor"],
+                                               self.targets["critic"], batch)
+            self._adam_members("critic", grads, active)
+            critic_now = [p.detach() for p in self.params["critic"]]
+            grads, loss_pi = self._actor_grads(self.params["actor"], critic_now, batch.obs,
+                                               tin)
+            self._adam_members("actor", grads, active)
+            self._soft_update_members(active)
+            loss_q, loss_pi = loss_q.detach(), loss_pi.detach()
         for k, a in enumerate(active):
             self.n_updates[k] += a
-        loss_q, loss_pi = loss_q.detach(), loss_pi.detach()
         self._last_actor_loss = self._keep(mask, loss_pi, self._last_actor_loss)
         if mask is not None:
             loss_q, loss_pi = (torch.where(mask, x, torch.zeros_like(x)) for x in (loss_q, loss_pi))
@@ -384,8 +538,17 @@ class PopulationLearner:
         self._last_actor_loss[k] = d._last_actor_loss.to(self.device)
 
     def act_metrics(self, k: int) -> dict[str, Tensor]:
-        """Member ``k``'s acting metrics since the last call (Eg-ac's ``guide/*``)."""
-        return self.members[k].act_metrics()
+        """Member ``k``'s acting metrics since the last call (Eg-ac's ``guide/*``, as
+        :meth:`egac.algos.egac.EgAC.act_metrics` gives them; none for DDPG)."""
+        if self._blend is None:
+            return {}
+        count = max(self._act_count[k], 1)
+        out = {"guide/eta_mean": (self._eta_sum[k] / count).detach(),
+               "guide/encourager_share": (self._share_sum[k] / count).detach()}
+        self._eta_sum[k] = 0.0
+        self._share_sum[k] = 0.0
+        self._act_count[k] = 0
+        return out
 
 
 def _fields(batch: Batch) -> tuple[Tensor, ...]:
