@@ -271,6 +271,10 @@ def validate(cfg: DictConfig | Config) -> Config:
     if not isinstance(obj.algo, spec.config):
         raise ConfigError(f"algo.name: {name!r} needs a {spec.config.__name__} config, this one "
                           f"is a {type(obj.algo).__name__} (wrong algo YAML?)")
+    ara_only = getattr(spec.learner, "ARA_ONLY", None)
+    check(ara_only is None or obj.env.kind == "ara", "env",
+          f"+algo={name} trains on the ARA only (env=default), not env.kind="
+          f"{obj.env.kind!r}: {ara_only}")
     # NaN and inf first, whatever part they are in: a range check alone lets inf through.
     check_finite(obj)
     obj.train.validate("train")

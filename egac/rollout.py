@@ -13,6 +13,11 @@ run's and are the same for every policy compared on them::
     trained = rollout(deterministic_policy(trainer.learner, trainer.global_step), env)
     baseline = rollout(random_policy(cfg.env.action_bound), evaluation_env(cfg, 64))
     trained.summary()   # {"success": 0.97, "length": 9.1, "return": -3.2, "error": 0.04}
+
+On a gymnasium env (``env.kind=gym``) the same functions run on a
+:class:`~egac.gym_vector.GymVectorEnv` (:func:`evaluation_env` makes one), policies act in
+[−1, 1] per dimension, and the error is NaN; the encourager, an ARA controller, is not
+among the baselines there.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from torch import Tensor
 
 from egac.algos.guide import Encourager, EncouragerConfig
 from egac.config import Config
+from egac.gym_vector import GymVectorEnv
 from egac.sim.env import ACT_DIM, ARAEnv
 
 Policy = Callable[[Tensor], Tensor]
@@ -73,9 +79,13 @@ class Episodes:
 
 
 def evaluation_env(cfg: Config, num_envs: int, seed: int = EVAL_SEED,
-                   device: str | torch.device = "cpu", **env_changes: Any) -> ARAEnv:
+                   device: str | torch.device = "cpu", **env_changes: Any
+                   ) -> ARAEnv | GymVectorEnv:
     """``num_envs`` envs of the training task of ``cfg`` (its env, target and disturbance
-    configs, ``env_changes`` applied, e.g. ``compile=False``) seeded with ``seed``."""
+    configs, ``env_changes`` applied, e.g. ``compile=False``) seeded with ``seed``; for
+    ``env.kind=gym``, ``num_envs`` copies of ``env.id`` (``env_changes`` are the ARA's)."""
+    if cfg.env.kind == "gym":
+        return GymVectorEnv(cfg.env.id, num_envs, seed, device)
     env_cfg = dataclasses.replace(cfg.env, num_envs=num_envs, **env_changes)
     env = ARAEnv(env_cfg, cfg.target, cfg.disturbance, device=device, seed=seed)
     env.check_finite = False  # a host sync per step; the policies compared are finite
@@ -83,7 +93,8 @@ def evaluation_env(cfg: Config, num_envs: int, seed: int = EVAL_SEED,
 
 
 @torch.no_grad()
-def rollout(policy: Policy, env: ARAEnv, episodes_per_env: int = 1) -> Episodes:
+def rollout(policy: Policy, env: ARAEnv | GymVectorEnv, episodes_per_env: int = 1
+            ) -> Episodes:
     """Reset ``env`` and step every env with ``policy`` until each has finished
     ``episodes_per_env`` consecutive episodes (at most ``episodes_per_env ·
     max_episode_steps`` steps: the time limit ends every episode).
@@ -99,8 +110,10 @@ def rollout(policy: Policy, env: ARAEnv, episodes_per_env: int = 1) -> Episodes:
     count = torch.zeros(n, dtype=torch.long, device=env.device)
     slot = torch.arange(k, device=env.device)
     reset = getattr(policy, "reset", None)
+    limit = (env.max_episode_steps if isinstance(env, GymVectorEnv)
+             else env.cfg.max_episode_steps)
     obs = env.reset()
-    for _ in range(k * env.cfg.max_episode_steps):
+    for _ in range(k * limit):
         out = env.step(policy(obs))
         if reset is not None:
             reset(out.done)
@@ -136,12 +149,20 @@ def compare_with_baselines(cfg: Config, learner: Any, step: int, episodes: int,
     """The trained policy alone (:func:`deterministic_policy`), uniform random actions and
     the encourager alone, each on the same ``episodes`` held-out episodes of ``cfg``'s task
     (one per env, :data:`EVAL_SEED`): ``{"policy" | "random" | "encourager":
-    Episodes.summary()}``.
+    Episodes.summary()}``; on a gymnasium env the policy and random only (module doc).
 
     The encourager uses the learner's θᴱ where it has one (Eg-ac), else the paper's
     defaults. The envs run uncompiled: a compile for a new batch shape would cost far
     more than these few hundred steps.
     """
+    if cfg.env.kind == "gym":
+        env = evaluation_env(cfg, episodes, device=device)
+        try:
+            return {name: rollout(policy, env).summary() for name, policy in (
+                ("policy", deterministic_policy(learner, step)),
+                ("random", random_policy(env.action_bound, act_dim=env.act_dim)))}
+        finally:
+            env.close()
     theta = getattr(getattr(cfg.algo, "encourager", None), "theta_e", None)
     enc_cfg = EncouragerConfig(theta_e=list(theta)) if theta is not None else EncouragerConfig()
     bound = cfg.env.action_bound

@@ -40,6 +40,7 @@ run refills the buffer first, so it no longer matches).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import random
@@ -68,9 +69,13 @@ from egac.checkpoint import (
     save_checkpoint,
 )
 from egac.config import ALGOS, Config, resolve_device, to_primitive
+from egac.gym_vector import GymVectorEnv
 from egac.logger import Logger, flatten_hparams
 from egac.rollout import EVAL_SEED, compare_with_baselines
 from egac.sim.env import ARAEnv
+
+Env = ARAEnv | GymVectorEnv
+"""What the loop steps: the ARA simulator, or a gymnasium env (``env.kind``)."""
 
 log = logging.getLogger(__name__)
 
@@ -204,7 +209,31 @@ def set_rng_state(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def make_env(cfg: Config, device: torch.device) -> ARAEnv:
+ARA_SCALED_KEYS = ("obs_scale", "noise_scale", "q_bound")
+"""Learner keys whose defaults are the ARA's scales (metres, ±0.05 actions, returns of a
+few units): on another env they must be set for it."""
+
+
+def ara_scaled_defaults(algo: Any) -> list[str]:
+    """``algo.<key>=<value>`` of each :data:`ARA_SCALED_KEYS` key still at its default."""
+    fields = {f.name: f for f in dataclasses.fields(algo)}
+    out = []
+    for key in ARA_SCALED_KEYS:
+        f = fields.get(key)
+        if f is not None and getattr(algo, key) is not None and getattr(algo, key) == f.default:
+            out.append(f"algo.{key}={getattr(algo, key):g}")
+    return out
+
+
+def make_env(cfg: Config, device: torch.device) -> Env:
+    """The env of ``env.kind``, seeded with the run's seed."""
+    if cfg.env.kind == "gym":
+        ara = ara_scaled_defaults(cfg.algo)
+        if ara:
+            log.warning("env.kind=gym (%s): %s are defaults scaled for the ARA; set them "
+                        "for this env (README \"Other gymnasium envs\"; "
+                        "benchmarks/yardstick.py for Pendulum-v1)", cfg.env.id, ", ".join(ara))
+        return GymVectorEnv(cfg.env.id, cfg.env.num_envs, cfg.seed, device)
     env = ARAEnv(cfg.env, cfg.target, cfg.disturbance, device=device, seed=cfg.seed)
     # The env's own NaN guard reads a flag back every step; the trainer checks the learner
     # (where a NaN action would come from) at log intervals instead.
@@ -212,12 +241,12 @@ def make_env(cfg: Config, device: torch.device) -> ARAEnv:
     return env
 
 
-def make_learner(cfg: Config, env: ARAEnv, device: torch.device) -> Learner:
+def make_learner(cfg: Config, env: Env, device: torch.device) -> Learner:
     learner_cls = ALGOS[cfg.algo.name].learner
     return learner_cls(env.obs_dim, env.act_dim, env.action_bound, cfg.algo, device, cfg.seed)
 
 
-def make_buffer(cfg: Config, env: ARAEnv, device: torch.device) -> ReplayBuffer:
+def make_buffer(cfg: Config, env: Env, device: torch.device) -> ReplayBuffer:
     return ReplayBuffer(cfg.algo.buffer_size, env.obs_dim, env.act_dim, device,
                         derive_seed(cfg.seed, 1))
 
@@ -270,23 +299,29 @@ def final_evaluation(cfg: Config, learner: Learner, global_step: int, run_dir: P
     The training curve alone misleads: early on Eg-ac's guide does most of the work, so
     its training success falls when the actor takes over, whatever the actor learned.
     The solo trainer and the population trainer (each member) both end with it.
+
+    On a gymnasium env (``env.kind=gym``) the baselines are random actions only (the
+    encourager is the ARA's) and there is no tracking error: the policy and random, with
+    success (where the env reports ``is_success``), length and return.
     """
     n = cfg.train.final_eval_episodes
     t0 = time.perf_counter()
     results = compare_with_baselines(cfg, learner, global_step, n, device)
+    columns = EVAL_COLUMNS if cfg.env.kind == "ara" else tuple(
+        c for c in EVAL_COLUMNS if c[0] != "error")
     rows = [{"policy": name, "step": global_step, "episodes": n,
-             **{col: summary[key] for key, col, _ in EVAL_COLUMNS}}
+             **{col: summary[key] for key, col, _ in columns}}
             for name, summary in results.items()]
     pd.DataFrame(rows).to_csv(Path(run_dir) / "final_eval.csv", index=False)
     scalars = {}
     for name, summary in results.items():
         prefix = "eval/" if name == "policy" else f"eval/{name}/"
-        scalars.update({prefix + col: summary[key] for key, col, _ in EVAL_COLUMNS})
+        scalars.update({prefix + col: summary[key] for key, col, _ in columns})
     logger.log_scalars(global_step, scalars)
-    heads = [head for _, _, head in EVAL_COLUMNS]
+    heads = [head for _, _, head in columns]
     lines = [f"{'':<12}" + "".join(f"{h:>17}" for h in heads)]
     lines += [f"{name:<12}" + "".join(f"{summary[key]:>17.3f}"
-                                      for key, _, _ in EVAL_COLUMNS)
+                                      for key, _, _ in columns)
               for name, summary in results.items()]
     log.info("final evaluation at step %d: %d held-out episodes (env seed %d) each, "
              "the policy without exploration or guide (%.1f s)\n%s", global_step,
@@ -428,6 +463,14 @@ class Trainer:
         except (KeyError, ValueError, RuntimeError, TypeError, AttributeError) as e:
             raise CheckpointError(f"checkpoint {path}: incomplete trainer or RNG state "
                                   f"({type(e).__name__}: {e})") from None
+        if isinstance(self.env, GymVectorEnv):
+            # The gymnasium envs restarted in load_state_dict; the episodes in progress at
+            # the checkpoint are gone, so the loop goes on from the new first observations.
+            self.obs = self.env.observe()
+            log.warning("resuming %s on gymnasium env %s: its state cannot be checkpointed, "
+                        "so new episodes start here (seeded from the run's seed and step); "
+                        "learner, buffer and RNGs continue, but the run no longer matches "
+                        "an uninterrupted one", path, self.env.id)
         self.last_checkpoint = Path(path)
         if self.global_step >= self.cfg.train.total_steps:
             raise CheckpointError(f"checkpoint {path} is at step {self.global_step}, "
@@ -455,7 +498,9 @@ class Trainer:
         The simulation is checked first: a diverging integration (an unstable servo or
         time step) makes the observations, then the losses, non-finite, and the message
         must blame the env settings, not the critic."""
-        if not bool(torch.isfinite(self.env.q).all() & torch.isfinite(self.env.qd).all()):
+        env = self.env
+        if isinstance(env, ARAEnv) and not bool(torch.isfinite(env.q).all()
+                                                & torch.isfinite(env.qd).all()):
             self._stop(diverged_sim_message(self.cfg))
         means: dict[str, float] = {}
         if self._acc:
@@ -593,6 +638,8 @@ class Trainer:
         finally:
             bar.close()
             self.logger.close()
+            if isinstance(env, GymVectorEnv):
+                env.close()
         return TrainResult(self.run_dir, self.global_step, self.logger.episodes, self.updates,
                            self.last_checkpoint, self.logger.rollout_stats(),
                            stopped_early=stop and self.global_step < total,

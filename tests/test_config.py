@@ -83,6 +83,7 @@ def test_a_changed_dataclass_default_shows_through(monkeypatch: pytest.MonkeyPat
 
 ON_PURPOSE = {
     "algo": {"name"},  # the learner the option names, the key into ALGOS
+    "env": {"kind"},  # ara or gym, whatever EnvConfig's default is
     "target": {"kind"},  # the kind the option names, whatever TargetConfig's default is
     "disturbance": {"kind"},
     "evaluate.yaml": {"target.kind", "disturbance.kind"},  # follow experiment_kind
@@ -145,6 +146,8 @@ def test_paper_defaults() -> None:
     ("target", "drift", "kind", "drift"),
     ("disturbance", "base_sway", "kind", "base_sway"),
     ("disturbance", "none", "kind", "none"),
+    ("env", "default", "kind", "ara"),
+    ("env", "gym", "kind", "gym"),
 ])
 def test_groups_select_their_kind(group: str, choice: str, key: str, value: str) -> None:
     typed = validate(make(f"{group}={choice}"))

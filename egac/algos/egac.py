@@ -77,6 +77,11 @@ class GuideBlend:
 class EgAC(Learner):
     """Eg-ac learner; same constructor and protocol as :class:`DDPG`."""
 
+    ARA_ONLY = ("its guide reads the arm and target positions out of the ARA's observation "
+                "(p_a, ṗ_a, p_t), blends actions through the arm's inverse kinematics and "
+                "shapes the ARA's Eq. 35 reward")
+    """Why Eg-ac trains on the ARA only: the config refuses another ``env.kind`` with it."""
+
     def __init__(self, obs_dim: int, act_dim: int, action_bound: float,
                  cfg: EgACConfig | None = None, device: torch.device | str = "cpu",
                  seed: int = 0) -> None:

@@ -178,12 +178,27 @@ class DisturbanceConfig:
               f"{prefix}.frequency", "must be one or more numbers > 0")
 
 
+ENV_KINDS = ("ara", "gym")
+"""``env.kind``: the ARA simulator (``env=default``) or a gymnasium env (``env=gym``)."""
+
+
 @dataclass
 class EnvConfig:
-    """The ARA tracking MDP (Eq. 2, 35, settings 1-3; DESIGN.md §3)."""
+    """The ARA tracking MDP (Eq. 2, 35, settings 1-3; DESIGN.md §3), or with ``kind: gym``
+    a gymnasium env by its id (egac/gym_vector.py).
 
+    A gymnasium env takes ``kind``, ``id`` and ``num_envs`` from here and its own time limit,
+    spaces and rewards from its registration; every other key (and the ``target`` and
+    ``disturbance`` groups) is the ARA's and is ignored for it.
+    """
+
+    kind: str = "ara"
+    """ara (the airborne robotic arm) or gym (any gymnasium env with a Box action space)."""
+    id: str = "Pendulum-v1"
+    """kind=gym: the gymnasium id, e.g. Pendulum-v1 (the public yardstick's task)."""
     num_envs: int = 1
-    """Environments stepped together in one batch (the paper uses 1)."""
+    """Environments stepped together in one batch (the paper uses 1); for kind=gym, copies
+    of ``id`` in a gymnasium ``SyncVectorEnv``."""
     action_mode: str = "delta_position"
     """delta_position: p_cmd = p_a + a (default, README "Action"); acceleration: Eq. 2 literally."""
     action_bound: float = 0.05
@@ -207,7 +222,11 @@ class EnvConfig:
 
     def validate(self, prefix: str = "env") -> None:
         check_finite(self, prefix)
+        check(self.kind in ENV_KINDS, f"{prefix}.kind",
+              f"must be one of {ENV_KINDS}, got {self.kind!r}")
         check(self.num_envs >= 1, f"{prefix}.num_envs", f"must be >= 1, got {self.num_envs}")
+        if self.kind == "gym":
+            check_gym_id(self.id, f"{prefix}.id")
         modes = ("delta_position", "acceleration")
         check(self.action_mode in modes, f"{prefix}.action_mode",
               f"must be one of {modes}, got {self.action_mode!r}")
@@ -237,6 +256,24 @@ class EnvConfig:
                 f"({self.integrator}: growth factor {rho:.3g} per sub-step >= 1); "
                 + (f"use {prefix}.substeps >= {fix}" if fix else
                    f"lower {prefix}.servo.omega or {prefix}.control_dt"))
+
+
+def check_gym_id(env_id: str, key: str = "env.id") -> None:
+    """Raise :class:`ConfigError` naming ``key`` unless gymnasium has ``env_id`` registered
+    (its spaces are checked where the env is built: egac/gym_vector.py)."""
+    import importlib
+
+    import gymnasium as gym  # the ARA's configs need no gymnasium
+
+    module, _, name = env_id.rpartition(":")  # gymnasium's "module:Env-v0" imports module
+    try:
+        if module:
+            importlib.import_module(module)
+        gym.spec(name)
+    except (gym.error.Error, ImportError) as e:
+        first = next((line for line in str(e).splitlines() if line.strip()), type(e).__name__)
+        raise ConfigError(f"{key}: no gymnasium env {env_id!r} is registered ({first})"
+                          ) from None
 
 
 def servo_step_radius(omega: float, zeta: float, h: float, integrator: str) -> float:
