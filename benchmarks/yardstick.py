@@ -34,7 +34,8 @@ key they leave out; egac is given the same values key for key):
   (egac: no separate branches), no dropout, unbounded Q, raw observations (egac's
   ``obs_scale`` 1). Both see actions normalised to [−1, 1].
 
-``--steps`` below 20 000 (a smoke run) shortens the DDPG/TD3 warm-up to half the steps.
+``--steps`` below 20 000 (a smoke run) shortens the DDPG/TD3 warm-up to half the steps (at
+least a batch, 256).
 SB3 is a benchmark dependency only (``pip install -e .[bench]``); egac never imports it.
 """
 
@@ -121,7 +122,10 @@ class Run:
 
 
 def warmup(zoo: Zoo, steps: int) -> int:
-    return zoo.learning_starts if steps >= FULL_STEPS else min(zoo.learning_starts, steps // 2)
+    """The Zoo's warm-up; a smoke run's is half its steps, but at least one batch."""
+    if steps >= FULL_STEPS:
+        return zoo.learning_starts
+    return max(min(zoo.learning_starts, steps // 2), zoo.batch_size)
 
 
 def evaluate(policy: Callable[[torch.Tensor], torch.Tensor], episodes: int) -> list[float]:

@@ -158,3 +158,26 @@ def test_actions_in_minus_one_one_are_scaled_onto_the_box_and_clipped() -> None:
     env = GymVectorEnv("Pendulum-v1", 4)  # torque in [−2, 2]
     a = env.env_action(torch.tensor([[-1.0], [0.25], [1.0], [3.0]]))
     assert a.dtype == np.float32 and a[:, 0].tolist() == [-2.0, 0.5, 2.0, 2.0]
+
+
+def test_yardstick_summary_reports_intervals_overlap_and_steps_per_second() -> None:
+    """The table's arithmetic on made-up runs (a real smoke run, ``benchmarks/yardstick.py
+    --seeds 1 --steps 600 --eval-episodes 2 --no-compile``, takes ~35 s on the shared CPU)."""
+    from conftest import load_benchmark
+
+    y = load_benchmark("yardstick")
+    rng = np.random.default_rng(0)
+
+    def runs(lib: str, centre: float, compile_s: float | None) -> list:
+        return [y.Run(lib, "ddpg", seed, 1000, 10.0, compile_s,
+                      list(centre + 10 * rng.standard_normal(50))) for seed in range(3)]
+
+    rows = y.summarise([*runs("egac", -150, 2.0), *runs("sb3", -155, None)])
+    egac, sb3 = rows
+    assert (egac["lib"], egac["seeds"], egac["episodes"]) == ("egac", 3, 150)
+    assert egac["interval"][0] < -150 < egac["interval"][1]
+    assert egac["overlaps_other"] is sb3["overlaps_other"] is False  # -150 vs -155, std 10/√150
+    assert egac["steps_per_s"] == 100 and egac["steps_per_s_without_compile"] == 125
+    close = y.summarise([*runs("egac", -150, None), *runs("sb3", -151, None)])
+    assert close[0]["overlaps_other"] is True
+    assert "| ddpg | egac | 3 × 50 |" in y.table(rows)
