@@ -269,6 +269,11 @@ def load_policy(path: str | Path, device: str | torch.device = "cpu",
     ckpt = load_checkpoint(path)
     ckpt_path = Path(ckpt["path"])
     cfg = config_from_checkpoint(ckpt)
+    if cfg.env.kind != "ara":
+        raise CheckpointError(f"checkpoint {ckpt_path}: trained on gymnasium env "
+                              f"{cfg.env.id} (env.kind={cfg.env.kind}); the tracking "
+                              "experiments run the ARA's policies only (a gym run's final "
+                              "evaluation is its final_eval.csv)")
     check_compatible(ckpt, {"obs_dim": OBS_DIM, "act_dim": ACT_DIM})
     device = torch.device(device)
     learner = ALGOS[cfg.algo.name].learner(OBS_DIM, ACT_DIM, cfg.env.action_bound, cfg.algo,

@@ -11,14 +11,18 @@ One iteration steps all ``env.num_envs`` environments once::
     if buffer.size >= algo.learning_starts:        # the learner's warm-up is over
         updates_per_step · num_envs × learner.update(buffer.sample(batch), global_step)
 
+``env`` is the batched ARA simulator or, with ``env.kind=gym``, a gymnasium env behind
+the same interface (:class:`egac.gym_vector.GymVectorEnv`).
+
 ``final_obs`` (the true last observation, not the reset one) goes into the buffer and only
 ``terminated`` stops the bootstrap: a time-limit truncation is not the end of the task
 (DESIGN.md §3). ``global_step`` counts transitions, summed over envs; ``act`` sees the count
 before the step, ``update`` the count after it.
 
-Nothing in the loop reads a tensor back to the host: update metrics are summed on the
-device, episode ends are staged on the device (:class:`egac.logger.Logger`), and both are
-fetched once per ``train.log_interval``. That is also when the losses and the learner's
+Nothing in the loop reads a tensor back to the host (but a gymnasium env, which takes its
+actions as numpy arrays): update metrics are summed on the device, episode ends are staged
+on the device (:class:`egac.logger.Logger`), and both are fetched once per
+``train.log_interval``. That is also when the losses and the learner's
 parameters are checked for NaN/inf (and again before every checkpoint), so a diverged run
 stops with a message and its last checkpoint is a good one.
 
@@ -35,7 +39,8 @@ the env, the learner's generator and (with a derived seed) the buffer's. All of 
 into checkpoints, so on CPU a run resumed at step k continues exactly like the run that was
 never stopped. That includes the replay buffer: each checkpoint holds its filled rows
 (``train.save_buffer``, on by default; with it off, checkpoints are smaller and a resumed
-run refills the buffer first, so it no longer matches).
+run refills the buffer first, so it no longer matches). A gymnasium env's state cannot be
+saved: a resumed gym run starts new episodes there and warns that it no longer matches.
 """
 
 from __future__ import annotations

@@ -30,6 +30,7 @@ TINY_GYM = [
     "train.log_interval=100",
     "train.checkpoint_interval=400",
     "train.final_eval_episodes=4",
+    "train.updates_per_step=0.25",  # what is tested here is the env, not learning
     "algo.actor_hidden=[32,32]",
     "algo.critic_state_hidden=[]",
     "algo.critic_action_hidden=[]",
@@ -181,3 +182,20 @@ def test_yardstick_summary_reports_intervals_overlap_and_steps_per_second() -> N
     close = y.summarise([*runs("egac", -150, None), *runs("sb3", -151, None)])
     assert close[0]["overlaps_other"] is True
     assert "| ddpg | egac | 3 × 50 |" in y.table(rows)
+
+
+def test_ara_scaled_learner_defaults_are_named_in_a_warning(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    cfg = compose_config(["+algo=ddpg", "env=gym", "device=cpu", "algo.compile=false"])
+    with caplog.at_level("WARNING"):
+        Trainer(cfg, tmp_path / "run")
+    assert "algo.obs_scale=0.1, algo.noise_scale=0.002, algo.q_bound=10" in caplog.text
+
+
+def test_tracking_evaluation_refuses_a_gym_checkpoint(tmp_path: Path) -> None:
+    from egac.checkpoint import CheckpointError
+    from egac.evaluate import load_policy
+
+    train(tmp_path, "train.total_steps=300", "train.final_eval_episodes=0")
+    with pytest.raises(CheckpointError, match="trained on gymnasium env Pendulum-v1"):
+        load_policy(tmp_path / "run")
