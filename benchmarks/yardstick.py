@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import tempfile
@@ -263,7 +262,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--algos", nargs="+", choices=ALGOS, default=list(ALGOS))
     p.add_argument("--libs", nargs="+", choices=LIBS, default=list(LIBS))
-    p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per algo and library")
+    p.add_argument("--seeds", type=int, default=5, help="seeds per algo and library")
+    p.add_argument("--first-seed", type=int, default=0, help="seeds first..first+N-1")
     p.add_argument("--steps", type=int, default=FULL_STEPS)
     p.add_argument("--eval-episodes", type=int, default=50)
     p.add_argument("--no-compile", action="store_true",
@@ -271,15 +271,20 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--out", type=Path, default=None,
                    help="egac's run dirs (default: a temporary directory)")
     p.add_argument("--json", type=Path, default=None, help="write every number here")
+    p.add_argument("--combine", type=Path, nargs="+", default=None,
+                   help="train nothing: the table of the runs in these --json files")
     args = p.parse_args(argv)
     torch.set_num_threads(1)  # both libraries, as egac's threads=1 (fair on shared cores)
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     load_before = os.getloadavg()[0]
     runs: list[Run] = []
+    for path in args.combine or ():
+        runs += [Run(**{k: v for k, v in r.items() if k != "steps_per_s"})
+                 for r in json.loads(path.read_text())["runs"]]
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
-        for algo in args.algos:
-            for seed in range(args.seeds):
+        for algo in [] if args.combine else args.algos:
+            for seed in range(args.first_seed, args.first_seed + args.seeds):
                 for lib in args.libs:
                     if lib == "egac":
                         run = run_egac(algo, seed, args.steps, args.eval_episodes, out,
@@ -294,8 +299,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "started": started, "commit": code_version(), "machine": machine_summary(),
         "load_average_before": load_before, "load_average_after": os.getloadavg()[0],
         "torch": torch.__version__, "sb3": _sb3_version(), "env": ENV_ID,
-        "settings": {a: asdict(ZOO[a]) for a in args.algos}, "args": {
-            k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+        "settings": {a: asdict(ZOO[a]) for a in sorted({r.algo for r in runs})},
+        "args": vars(args),
         "summary": rows, "runs": [asdict(r) | {"steps_per_s": r.steps_per_s} for r in runs],
     }
     print(table(rows))
@@ -313,7 +318,7 @@ def _sb3_version() -> str | None:
 
 
 def _json_default(x: Any) -> Any:
-    if isinstance(x, float) and not math.isfinite(x):
+    if isinstance(x, Path):
         return str(x)
     raise TypeError(type(x).__name__)
 
