@@ -276,6 +276,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = p.parse_args(argv)
     torch.set_num_threads(1)  # both libraries, as egac's threads=1 (fair on shared cores)
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    commit = code_version()  # the code that runs, whatever is committed meanwhile
     load_before = os.getloadavg()[0]
     runs: list[Run] = []
     for path in args.combine or ():
@@ -296,7 +297,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                           f"{run.steps_per_s:.0f} steps/s", file=sys.stderr, flush=True)
     rows = summarise(runs)
     result = {
-        "started": started, "commit": code_version(), "machine": machine_summary(),
+        "started": started, "commit": commit, "machine": machine_summary(),
         "load_average_before": load_before, "load_average_after": os.getloadavg()[0],
         "torch": torch.__version__, "sb3": _sb3_version(), "env": ENV_ID,
         "settings": {a: asdict(ZOO[a]) for a in sorted({r.algo for r in runs})},
