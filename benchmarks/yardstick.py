@@ -258,6 +258,17 @@ def table(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def runs_table(runs: Sequence[Run]) -> str:
+    """One row per run: its mean return and steps/s (pairs run back to back share a load)."""
+    lines = ["| algo | seed | library | return mean | steps/s | compile s |",
+             "|---|---:|---|---:|---:|---:|"]
+    for r in sorted(runs, key=lambda r: (ALGOS.index(r.algo), r.seed, LIBS.index(r.lib))):
+        comp = "–" if r.compile_s is None else f"{r.compile_s:.0f}"
+        lines.append(f"| {r.algo} | {r.seed} | {r.lib} | {np.mean(r.returns):.1f} "
+                     f"| {r.steps_per_s:.0f} | {comp} |")
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--algos", nargs="+", choices=ALGOS, default=list(ALGOS))
@@ -305,6 +316,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "summary": rows, "runs": [asdict(r) | {"steps_per_s": r.steps_per_s} for r in runs],
     }
     print(table(rows))
+    print()
+    print(runs_table(runs))
     if args.json:
         args.json.write_text(json.dumps(result, indent=1, default=_json_default) + "\n")
     return result
