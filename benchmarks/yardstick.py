@@ -290,9 +290,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     commit = code_version()  # the code that runs, whatever is committed meanwhile
     load_before = os.getloadavg()[0]
     runs: list[Run] = []
+    parts = []  # where combined runs come from: each part's own provenance
     for path in args.combine or ():
+        part = json.loads(path.read_text())
         runs += [Run(**{k: v for k, v in r.items() if k != "steps_per_s"})
-                 for r in json.loads(path.read_text())["runs"]]
+                 for r in part["runs"]]
+        parts.append({"file": str(path), **{k: part.get(k) for k in (
+            "started", "commit", "load_average_before", "load_average_after", "machine")}})
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
         for algo in [] if args.combine else args.algos:
@@ -313,7 +317,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "torch": torch.__version__, "sb3": _sb3_version(), "env": ENV_ID,
         "settings": {a: asdict(ZOO[a]) for a in sorted({r.algo for r in runs})},
         "args": vars(args),
-        "summary": rows, "runs": [asdict(r) | {"steps_per_s": r.steps_per_s} for r in runs],
+        "combined_from": parts or None, "summary": rows,
+        "runs": [asdict(r) | {"steps_per_s": r.steps_per_s} for r in runs],
     }
     print(table(rows))
     print()
