@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 from omegaconf import OmegaConf
 
 from egac import analysis
@@ -150,3 +151,15 @@ def test_a_killed_population_sweep_resumes_when_run_again(tmp_path: Path) -> Non
     # A member killed before its first checkpoint starts again, and may then train in a
     # population of its own (or solo): the same run to rounding.
     np.testing.assert_allclose(ea["return"], eb["return"], rtol=1e-4, atol=1e-4)
+
+
+def test_a_gym_job_runs_solo_and_a_gym_population_is_refused() -> None:
+    from egac.checks import ConfigError
+    from egac.population.trainer import check_population
+
+    gym = _job(0, "env=gym", "env.id=Pendulum-v1", algo="ddpg")
+    units = plan([gym, _job(1, "env=gym", "seed=1", algo="ddpg")], 64, None)
+    assert [u.solo_reason for u in units] == [
+        "env.kind=gym: populations step the ARA's batched simulator, not gymnasium envs"] * 2
+    with pytest.raises(ConfigError, match=r"^env\.kind: a population trains on the ARA"):
+        check_population([gym.typed])

@@ -105,6 +105,9 @@ def why_solo(cfg: Config) -> str | None:
     if cfg.algo.name not in POPULATION_ALGOS:
         return (f"algo {cfg.algo.name!r}: populations train "
                 f"{', '.join(POPULATION_ALGOS)} so far")
+    if cfg.env.kind != "ara":
+        return (f"env.kind={cfg.env.kind}: populations step the ARA's batched simulator, "
+                "not gymnasium envs")
     if cfg.algo.dropout != 0:
         return (f"algo.dropout={cfg.algo.dropout}: dropout draws from the global torch RNG, "
                 "which the members of a population cannot split")

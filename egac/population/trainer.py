@@ -106,6 +106,9 @@ def check_population(configs: Sequence[Config]) -> None:
     support."""
     if not configs:
         raise ConfigError("configs: a population needs at least one member")
+    if configs[0].env.kind != "ara":
+        raise ConfigError(f"env.kind: a population trains on the ARA's batched simulator "
+                          f"only, got {configs[0].env.kind!r} (run gym envs as solo runs)")
     trees = [to_primitive(c) for c in configs]
     for i, tree in enumerate(trees):
         bad = [k for k in config_differences(trees[0], tree)
