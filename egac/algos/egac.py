@@ -164,4 +164,7 @@ class EgAC(Learner):
     def load_state_dict(self, sd: dict[str, Any]) -> None:
         self.ddpg.load_state_dict(sd["ddpg"])
         self.arc.load_state_dict(sd["arc"])
-        self.encourager.load_state_dict(sd["encourager"])
+        # Checkpoints load onto the CPU; e(k-1) must live where the observations do.
+        self.encourager.load_state_dict(
+            {k: v.to(self.device) if isinstance(v, Tensor) else v
+             for k, v in sd["encourager"].items()})
