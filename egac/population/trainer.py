@@ -24,10 +24,11 @@ floating-point rounding, whatever K and its neighbours:
   (:func:`resume_checkpoints`); members already at ``train.total_steps`` are not trained
   again, and fresh members among resumed ones train as a population of their own.
 
-Not done yet (issue 12): the Hydra launcher (``hydra/launcher=population``, in
-hydra_plugins/) and its grouping of a sweep into populations; bf16 products; TD3 and SAC
-members; callbacks (the solo trainer's ``on_step``/``on_log``/``on_checkpoint``); splitting a
-population that would not fit memory.
+The Hydra launcher (``hydra/launcher=population``, egac/population/sweep.py) groups a
+sweep into populations, splits those over ``max_members`` or a memory budget, and calls
+:func:`train_population`; TD3 and SAC members live in td3.py and sac.py, bf16 products
+follow ``algo.precision``. Not done yet (issue 12): callbacks (the solo trainer's
+``on_step``/``on_log``/``on_checkpoint``); populations of gymnasium envs.
 """
 
 from __future__ import annotations
