@@ -90,7 +90,9 @@ MEMBER_KEYS = ("seed", "algo.lr_actor", "algo.lr_critic", "algo.gamma", "algo.ta
                "algo.learning_starts", "algo.noise", "algo.noise_scale",
                "algo.encourager.theta_e", "algo.arc.eta_cap", "algo.arc.cutoff_step",
                "algo.arc.schedule", "algo.hrlp.mode", "algo.hrlp.progress_gain",
-               "algo.hrlp.regress_gain", "algo.hrlp.potential_scale")
+               "algo.hrlp.regress_gain", "algo.hrlp.potential_scale",
+               # SAC's, per member in egac/population/sac.py (tests/test_population_sac.py)
+               "algo.lr_ent_coef", "algo.target_entropy", "algo.ent_coef_init")
 """The config keys in which members of one population may differ (and ``resume``, each
 member's own run dir)."""
 
