@@ -196,6 +196,7 @@ OUT_OF_RANGE: dict[str, tuple[st.SearchStrategy[Any], tuple[str, ...]]] = {
     "env.control_dt": (_neg(False), ()),
     "env.substeps": (_ints_below(1), ()),
     "env.integrator": (_WORD, ()),
+    "env.kind": (_WORD, ()),
     "env.success_threshold": (st.one_of(_neg(False), _above(0.7)), ()),
     "env.max_episode_steps": (_ints_below(1), ()),
     "env.dynamics.m2": (_neg(False), ()),
@@ -237,6 +238,7 @@ OUT_OF_RANGE: dict[str, tuple[st.SearchStrategy[Any], tuple[str, ...]]] = {
     "algo.q_bound": (_neg(False), ()),
     "algo.obs_scale": (_neg(False), ()),
     "algo.noise": (_WORD, ()),
+    "algo.precision": (_WORD, ()),
     "algo.noise_scale": (_neg(), ()),
     "algo.policy_delay": (_ints_below(1), ()),
     "algo.target_policy_noise": (_neg(), ()),
@@ -257,9 +259,9 @@ OUT_OF_RANGE: dict[str, tuple[st.SearchStrategy[Any], tuple[str, ...]]] = {
 
 NO_RANGE = {"resume", "train.save_buffer", "train.progress_bar", "env.terminate_on_success",
             "env.compile", "algo.compile", "algo.cuda_graphs", "algo.name",
-            "algo.target_entropy"}
-"""Keys with no out-of-range value (flags, paths, any real number); still fuzzed for
-non-finite and wrong-type values."""
+            "algo.target_entropy", "env.id"}
+"""Keys with no out-of-range value (flags, paths, any real number; ``env.id``, a gymnasium
+id read only with ``env=gym``); still fuzzed for non-finite and wrong-type values."""
 
 
 def schema_leaves(node: DictConfig, prefix: str = "") -> dict[str, Any]:
