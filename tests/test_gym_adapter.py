@@ -311,3 +311,93 @@ def test_vector_reset_is_seeded_and_refuses_what_it_cannot_do():
     with pytest.raises(ValueError, match="contradicts"):
         ARAVectorEnv(num_envs=3, env_cfg={"num_envs": 2})
     assert ARAVectorEnv(env_cfg=EnvConfig(num_envs=5)).num_envs == 5
+
+
+# The single env's default backend is the scalar step: it must be the batched env with
+# num_envs = 1 bit for bit, for every target kind, the sway and both integrators.
+SCALAR_CASES = {
+    "drift": {},
+    "static": {"target_cfg": {"kind": "static"}},
+    "spiral": {"target_cfg": {"kind": "spiral"}},
+    "planar_arc": {"target_cfg": {"kind": "planar_arc"}},
+    "base_sway": {"disturbance_cfg": {"kind": "base_sway"}},
+    "rk4_damped": {"env_cfg": {"integrator": "rk4", "substeps": 4,
+                               "dynamics": {"damping": 0.05}}},
+    "keeps_tracking": {"env_cfg": {"terminate_on_success": False}},
+}
+
+
+@pytest.mark.parametrize("case", sorted(SCALAR_CASES))
+def test_default_single_env_is_the_batched_env_with_one_env_bit_for_bit(case):
+    kw = SCALAR_CASES[case]
+    env_cfg = {"max_episode_steps": 30, **kw.get("env_cfg", {})}
+    env = ARAGymEnv(**{**kw, "env_cfg": env_cfg})
+    assert env.backend == "scalar"
+    # The ARAEnv itself, built from the same configs.
+    batched = ARAGymEnv(**{**kw, "env_cfg": env_cfg}, backend="batched").sim
+    obs, _ = env.reset(seed=7)
+    assert torch.equal(torch.from_numpy(obs), batched.reset(seed=7)[0])
+    rng = np.random.default_rng(1)
+    ends = successes = 0
+    for i in range(150):
+        # Steer at the target with noise (successes) or act at random (time limits);
+        # float64 actions as SB3 hands them, and now and then far outside the bound.
+        a = np.clip(obs[TARGET_POS] - obs[ARM_POS], -0.05, 0.05) + rng.normal(0.0, 0.03, 3)
+        if i % 23 == 0:
+            a = rng.uniform(-1.0, 1.0, 3) * 1e3
+        a = a.astype(np.float32) if i % 2 else a
+        obs, reward, terminated, truncated, info = env.step(a)
+        out = batched.step(torch.from_numpy(a)[None])
+        assert torch.equal(torch.from_numpy(obs), out.final_obs[0]), i
+        assert torch.equal(torch.tensor([reward], dtype=torch.float32), out.reward), i
+        assert (terminated, truncated) == (bool(out.terminated[0]), bool(out.truncated[0])), i
+        assert info == {"error": float(out.error[0]), "is_success": bool(out.success[0])}, i
+        successes += info["is_success"]
+        if terminated or truncated:
+            ends += 1
+            obs, _ = env.reset()
+            assert torch.equal(torch.from_numpy(obs), out.obs[0]), i
+    assert ends >= 5 and successes >= 1
+
+
+def test_scalar_and_batched_single_envs_agree_through_the_gym_api_with_unseeded_resets():
+    a, b = ARAGymEnv(env_cfg=SHORT), ARAGymEnv(env_cfg=SHORT, backend="batched")
+    assert (a.backend, b.backend) == ("scalar", "batched")
+    assert data_equivalence(a.reset(seed=2), b.reset(seed=2), exact=True)
+    a.action_space.seed(0)
+    for i in range(40):
+        action = a.action_space.sample()
+        x, y = a.step(action), b.step(action)
+        assert data_equivalence(x, y, exact=True), i
+        if i % 9 == 4 or x[2] or x[3]:  # mid-episode resets draw a fresh seed
+            assert data_equivalence(a.reset(), b.reset(), exact=True), i
+
+
+def test_make_gives_the_scalar_backend_and_backend_batched_on_request():
+    # (test_make_passes_env_checker_unwrapped_and_wrapped checks the default one.)
+    assert gym.make(ENV_ID).unwrapped.backend == "scalar"
+    batched = gym.make(ENV_ID, backend="batched")
+    assert batched.unwrapped.backend == "batched"
+    assert isinstance(batched.unwrapped.sim, ARAEnv)
+    assert run_checker(batched.unwrapped) == []
+    assert run_checker(batched) == []
+
+
+def test_auto_backend_falls_back_to_the_batched_env_where_the_scalar_one_does_not_apply():
+    # The acceleration action mode is not in the scalar step; compile asks for the batched.
+    assert ARAGymEnv(env_cfg={"action_mode": "acceleration"}).backend == "batched"
+    assert ARAGymEnv(env_cfg={"compile": True}).backend == "batched"
+    with pytest.raises(ValueError, match="backend='scalar'.*acceleration"):
+        ARAGymEnv(env_cfg={"action_mode": "acceleration"}, backend="scalar")
+    with pytest.raises(ValueError, match="backend: must be one of auto, scalar, batched"):
+        ARAGymEnv(backend="numpy")
+
+
+def test_scalar_env_refuses_a_nan_action_and_leaves_its_state_unchanged():
+    env, ref = ARAGymEnv(), ARAGymEnv(backend="batched")
+    env.reset(seed=3)
+    ref.reset(seed=3)
+    with pytest.raises(ValueError, match="non-finite"):
+        env.step(np.array([0.0, np.inf, 0.0]))
+    action = np.full(3, 0.02, np.float32)
+    assert data_equivalence(env.step(action), ref.step(action), exact=True)

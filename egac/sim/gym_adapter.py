@@ -3,8 +3,10 @@
 Two views of one :class:`~egac.sim.env.ARAEnv`, numpy in and out, registered as
 ``egac/ARA-v0`` on ``import egac``:
 
-- :class:`ARAGymEnv`: a single ``gymnasium.Env`` (``gymnasium.make("egac/ARA-v0")``), an
-  ``ARAEnv`` with ``num_envs = 1``.
+- :class:`ARAGymEnv`: a single ``gymnasium.Env`` (``gymnasium.make("egac/ARA-v0")``): by
+  default the :class:`~egac.sim.scalar.ScalarARAEnv`, the batched step on float32 scalars
+  (~0.2 ms a step instead of ~3 ms, bit for bit an ``ARAEnv`` with ``num_envs = 1``);
+  ``backend="batched"`` gives that ``ARAEnv`` itself.
 - :class:`ARAVectorEnv`: a ``gymnasium.vector.VectorEnv``
   (``gymnasium.make_vec("egac/ARA-v0", num_envs=N)``), one batched ``ARAEnv`` with
   ``num_envs = N`` stepped as a whole: no Python loop over envs.
@@ -45,8 +47,12 @@ from torch import Tensor
 from egac.sim.config import DisturbanceConfig, EnvConfig, TargetConfig
 from egac.sim.env import ACT_DIM, ARAEnv
 from egac.sim.obs import OBS_DIM
+from egac.sim.scalar import ScalarARAEnv, unsupported
 
-__all__ = ["ARAGymEnv", "ARAVectorEnv", "as_config", "resolve_device"]
+__all__ = ["BACKENDS", "ARAGymEnv", "ARAVectorEnv", "as_config", "resolve_device"]
+
+BACKENDS = ("auto", "scalar", "batched")
+"""The ``backend`` of :class:`ARAGymEnv`: which simulator steps the one env."""
 
 C = TypeVar("C")
 
@@ -95,7 +101,7 @@ def resolve_device(device: str | torch.device) -> torch.device:
     return dev
 
 
-def _spaces(sim: ARAEnv) -> tuple[spaces.Box, spaces.Box]:
+def _spaces(sim: ARAEnv | ScalarARAEnv) -> tuple[spaces.Box, spaces.Box]:
     """Observation and action space of one env.
 
     The observation is left unbounded: positions stay within the reachable shell (plus the
@@ -139,8 +145,9 @@ def as_action(action: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
     and inf are refused there, the state left unchanged)."""
     if action is None:
         raise TypeError(f"{name}: expected an array of shape {shape} of floats, got None")
-    a = np.asarray(action)
-    if not np.issubdtype(a.dtype, np.floating):
+    # type() and dtype.kind rather than asarray and issubdtype: a microsecond a step.
+    a = action if type(action) is np.ndarray else np.asarray(action)
+    if a.dtype.kind != "f":
         raise TypeError(f"{name}: expected floating-point values (as ARAEnv takes), got "
                         f"dtype {a.dtype}; pass e.g. np.asarray(a, dtype=np.float32)")
     if a.shape != shape:
@@ -173,9 +180,15 @@ class ARAGymEnv(gym.Env[np.ndarray, np.ndarray]):
             be 1 (use :class:`ARAVectorEnv` for a batch).
         device: where the simulator's tensors live.
         render_mode: only None (there is no renderer).
+        backend: which simulator steps the env (:data:`BACKENDS`). ``scalar``:
+            :class:`~egac.sim.scalar.ScalarARAEnv`, the batched step on float32 scalars,
+            ~15x faster and bit for bit the same (CPU, ``delta_position`` actions, eager
+            only). ``batched``: the :class:`~egac.sim.env.ARAEnv` with ``num_envs = 1``
+            (any device, ``env_cfg.compile``, ``acceleration`` actions). ``auto`` (the
+            default): ``scalar`` where it applies, else ``batched``.
 
-    The simulator is ``self.sim`` (its ``check_finite`` refuses NaN actions at the cost of
-    a host sync per step).
+    The simulator is ``self.sim`` (its ``check_finite`` refuses NaN actions; on the batched
+    one at the cost of a host sync per step); ``self.backend`` says which one it is.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
@@ -187,15 +200,25 @@ class ARAGymEnv(gym.Env[np.ndarray, np.ndarray]):
         disturbance_cfg: DisturbanceConfig | Mapping[str, Any] | None = None,
         device: str | torch.device = "cpu",
         render_mode: str | None = None,
+        backend: str = "auto",
     ):
         _check_render_mode(render_mode, type(self).__name__)
+        if backend not in BACKENDS:
+            raise ValueError(f"backend: must be one of {', '.join(BACKENDS)}, got {backend!r}")
         cfg = as_config(EnvConfig, env_cfg, "env_cfg")
         if cfg.num_envs != 1:
             raise ValueError(f"env_cfg.num_envs: ARAGymEnv is one env, got {cfg.num_envs}; "
                              "use gymnasium.make_vec('egac/ARA-v0', num_envs=N) for a batch")
-        self.sim = ARAEnv(cfg, as_config(TargetConfig, target_cfg, "target_cfg"),
-                          as_config(DisturbanceConfig, disturbance_cfg, "disturbance_cfg"),
-                          device=resolve_device(device))
+        configs = (cfg, as_config(TargetConfig, target_cfg, "target_cfg"),
+                   as_config(DisturbanceConfig, disturbance_cfg, "disturbance_cfg"))
+        dev = resolve_device(device)
+        why = unsupported(cfg, dev)
+        if backend == "scalar" and why:
+            raise ValueError(f"backend='scalar' cannot run this env: {why}; use "
+                             "backend='batched' (or 'auto', which picks it)")
+        self.backend = "batched" if backend == "batched" or why else "scalar"
+        self.sim: ARAEnv | ScalarARAEnv = (
+            ARAEnv(*configs, device=dev) if self.backend == "batched" else ScalarARAEnv(*configs))
         self.render_mode = None
         self.observation_space, self.action_space = _spaces(self.sim)
         # First observation of the episode the simulator began on the last (terminal) step.
@@ -207,18 +230,28 @@ class ARAGymEnv(gym.Env[np.ndarray, np.ndarray]):
         super().reset(seed=seed)
         _check_no_options(options, type(self).__name__)
         if seed is not None:
-            obs = self.sim.reset(seed=seed)[0].cpu().numpy()
+            obs = self._reset_sim(seed)
         elif self._next_obs is not None:
             obs = self._next_obs  # the simulator auto-reset on the terminal step
         else:
-            obs = self.sim.reset(seed=int(self.np_random.integers(_SEED_SPACE)))[0].cpu().numpy()
+            obs = self._reset_sim(int(self.np_random.integers(_SEED_SPACE)))
         self._next_obs = None
         return obs.copy(), {}
+
+    def _reset_sim(self, seed: int) -> np.ndarray:
+        obs = self.sim.reset(seed=seed)
+        return obs if isinstance(obs, np.ndarray) else obs[0].cpu().numpy()
 
     def step(
         self, action: np.ndarray
     ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = as_action(action, (ACT_DIM,), "action")
+        if self.backend == "scalar":
+            # Fresh arrays every step, never written again: no copies needed.
+            obs, final_obs, reward, terminated, truncated, success, error = self.sim.step(a)
+            self._next_obs = obs if terminated or truncated else None
+            info = {"error": float(error), "is_success": success}
+            return final_obs, float(reward), terminated, truncated, info
         out = self.sim.step(torch.from_numpy(a).reshape(1, ACT_DIM).to(self.sim.device))
         obs, final_obs, reward, error, term, trunc, success = to_host(
             out.obs, out.final_obs, out.reward, out.error, out.terminated, out.truncated,

@@ -431,7 +431,9 @@ class ScalarARAEnv:
         """ARAEnv.step for 3 floats (any float precision); returns ``(obs, final_obs,
         reward, terminated, truncated, success, error)``, the observations ``(9,)`` float32
         arrays, the rest numpy float32 / Python bool scalars."""
-        a = [float(x) for x in action]
+        a = np.asarray(action, dtype=np.float64).tolist()
+        if len(a) != 3 or not all(type(x) is float for x in a):
+            raise ValueError(f"action: expected 3 floats, got {action!r}")
         if self.check_finite and not all(math.isfinite(x) for x in a):
             raise ValueError("action: non-finite (NaN or inf) values in envs [0]; the env "
                              "state was left unchanged")
