@@ -5,7 +5,10 @@ Measures env-steps per second (``num_envs`` × batched steps / seconds) of
 ``torch.compile``d (``EnvConfig(compile=True)``), on CPU and CUDA, and of the same env
 through gymnasium's ``SyncVectorEnv`` of the single-env adapter (backend ``gym_sync``,
 eager) at the smaller sizes, for the ratio of one batched simulator to a Python loop of
-single envs. Prints a table; ``--json`` / ``--csv`` write one record per configuration.
+single envs; and one step of the single gymnasium env an SB3 user trains on (backend
+``gym_env``) with each ``ARAGymEnv`` backend (``gym_backend``: ``scalar``, the default
+float32-scalar step, and ``batched``, the ``ARAEnv`` it replaces). Prints a table;
+``--json`` / ``--csv`` write one record per configuration.
 
     python benchmarks/bench_sim.py                       # all sizes, eager, CPU (+ CUDA)
     python benchmarks/bench_sim.py --modes eager,compile --num-envs 1,1024 --json out.json
@@ -91,6 +94,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--gym-env", action=argparse.BooleanOptionalAction, default=True,
                    help="also time one step of gymnasium.make('egac/ARA-v0'), the single "
                         "env an SB3 user trains on (default: on)")
+    p.add_argument("--gym-backends", type=_names, default=["scalar", "batched"],
+                   help="ARAGymEnv backends to time in the gym_env rows: scalar (the "
+                        "default one a user gets), batched (default: both)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch.set_num_threads for every run (default: torch's choice)")
     p.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=True,
@@ -104,6 +110,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     for m in args.modes:
         if m not in ("eager", "compile"):
             p.error(f"--modes: unknown mode {m!r}; choose from eager, compile")
+    for b in args.gym_backends:
+        if b not in ("scalar", "batched"):
+            p.error(f"--gym-backends: unknown backend {b!r}; choose from scalar, batched")
     if args.steps < 1 or args.warmup < 0 or args.substeps < 1 or args.repeats < 1:
         p.error("--steps, --substeps and --repeats must be >= 1, --warmup >= 0")
     if any(n < 1 for n in args.num_envs):
@@ -173,6 +182,7 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
             [lambda: ARAGymEnv(env_cfg={"substeps": substeps}, device=device)] * n,
             autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)
         sims = [e.sim for e in envs.envs]
+        spec = {**spec, "gym_backend": envs.envs[0].backend}  # what ARAGymEnv() picks
         for sim in sims:
             sim.check_finite = False
         envs.reset(seed=0)
@@ -183,7 +193,11 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
         import egac  # noqa: F401  (registers egac/ARA-v0)
 
         # As a user gets it: gymnasium's wrappers included, reset after an episode's end.
-        single = gymnasium.make("egac/ARA-v0", env_cfg={"substeps": substeps}, device=device)
+        single = gymnasium.make("egac/ARA-v0", env_cfg={"substeps": substeps}, device=device,
+                                backend=spec["gym_backend"])
+        if single.unwrapped.backend != spec["gym_backend"]:
+            raise ValueError(f"asked for backend {spec['gym_backend']}, got "
+                             f"{single.unwrapped.backend}")
         sims = [single.unwrapped.sim]
         sims[0].check_finite = False
         single.reset(seed=0)
@@ -224,6 +238,7 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
         peak, kind = _max_rss_mb() - rss0, "cpu_max_rss_rise"
     return {
         "backend": spec["backend"],
+        "gym_backend": spec.get("gym_backend"),
         "num_envs": n,
         "mode": mode,
         "device": str(device),
@@ -275,9 +290,11 @@ def format_table(records: list[dict[str, Any]]) -> str:
                / r["steps_per_s"]) for r in ok
               if r["backend"] == "gym_sync" and (r["device"], r["num_envs"]) in native]
     single = [r for r in ok if r["backend"] == "gym_env"]
+    if single:
+        lines.append("")
     for r in single:
-        lines += ["", f"gymnasium.make('egac/ARA-v0') on {r['device']}: {r['step_ms']:.3f} "
-                      f"ms per step (goal <= 0.3 ms)"]
+        lines.append(f"gymnasium.make('egac/ARA-v0', backend={r['gym_backend']!r}) on "
+                     f"{r['device']}: {r['step_ms']:.3f} ms per step (goal <= 0.3 ms)")
     if ratios:
         lines += ["", "native eager / gym_sync steps per second:"]
         lines += [f"  {d:<6} num_envs={n:<6} {x:8.1f}x" for d, n, x in ratios]
@@ -319,8 +336,9 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         specs += [{"backend": "gym_sync", "num_envs": n, "mode": "eager", "device": device,
                    "steps": sync_steps, **common} for n in sync_sizes]
         if args.gym_env:
-            specs.append({"backend": "gym_env", "num_envs": 1, "mode": "eager",
-                          "device": device, "steps": args.steps, **common})
+            specs += [{"backend": "gym_env", "gym_backend": b, "num_envs": 1, "mode": "eager",
+                       "device": device, "steps": args.steps, **common}
+                      for b in args.gym_backends]
 
     records, git = [], provenance.code_version()
     for spec in specs:

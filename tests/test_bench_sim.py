@@ -30,6 +30,9 @@ def test_tiny_run_writes_json_and_csv_records_with_every_field(bench, tmp_path, 
     # gymnasium single env a user makes with gymnasium.make.
     assert {(r["backend"], r["num_envs"]) for r in records} == {
         ("native", 1), ("native", 8), ("gym_sync", 1), ("gym_sync", 8), ("gym_env", 1)}
+    # The single env both ways: the scalar step a user gets, the batched env it replaces.
+    assert sorted(r["gym_backend"] for r in records if r["backend"] == "gym_env") == [
+        "batched", "scalar"]
     for r in records:
         assert set(r) >= FIELDS
         assert (r["mode"], r["device"], r["substeps"]) == ("eager", "cpu", 10)
@@ -41,7 +44,7 @@ def test_tiny_run_writes_json_and_csv_records_with_every_field(bench, tmp_path, 
     assert [int(row["num_envs"]) for row in rows] == [r["num_envs"] for r in records]
     table = capsys.readouterr().out
     assert "steps/s" in table and "native eager / gym_sync" in table
-    assert "gymnasium.make('egac/ARA-v0') on cpu:" in table
+    assert "gymnasium.make('egac/ARA-v0', backend='scalar') on cpu:" in table
 
 
 def test_unknown_mode_is_refused(bench):

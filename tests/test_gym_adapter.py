@@ -401,3 +401,27 @@ def test_scalar_env_refuses_a_nan_action_and_leaves_its_state_unchanged():
         env.step(np.array([0.0, np.inf, 0.0]))
     action = np.full(3, 0.02, np.float32)
     assert data_equivalence(env.step(action), ref.step(action), exact=True)
+
+
+def test_scalar_env_state_is_the_batched_env_state_and_either_continues_the_other():
+    env_cfg = {"max_episode_steps": 12}
+    scalar = ARAGymEnv(env_cfg=env_cfg, disturbance_cfg={"kind": "base_sway"})
+    batched = ARAGymEnv(env_cfg=env_cfg, disturbance_cfg={"kind": "base_sway"},
+                        backend="batched")
+    for env in (scalar, batched):
+        env.reset(seed=1)
+        for _ in range(17):  # into the second episode
+            env.step(np.full(3, 0.01, np.float32))
+    a, b = scalar.sim.state_dict(), batched.sim.state_dict()
+    assert a.keys() == b.keys()
+    for k in a:
+        assert (torch.equal(a[k], b[k]) and a[k].dtype == b[k].dtype
+                if isinstance(a[k], torch.Tensor) else a[k] == b[k]), k
+    # Swap the states: each continues the other's episode as the other would.
+    scalar.sim.load_state_dict(b)
+    batched.sim.load_state_dict(a)
+    for _ in range(10):
+        action = np.full(3, -0.02, np.float32)
+        assert data_equivalence(scalar.step(action), batched.step(action), exact=True)
+    with pytest.raises(ValueError, match="target_params"):
+        ARAGymEnv(target_cfg={"kind": "static"}).sim.load_state_dict(a)

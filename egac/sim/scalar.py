@@ -189,6 +189,38 @@ class ScalarARAEnv:
         return np.array(self._observe(self.q, self.qd, self.target_params, self.sway_params,
                                       self.t), dtype=np.float32)
 
+    def state_dict(self) -> dict:
+        """The state in :meth:`ARAEnv.state_dict`'s layout (one env), so either env can
+        continue the other's episode bit for bit."""
+        def row(values, dtype=torch.float32):
+            return torch.tensor([list(values)], dtype=dtype)
+
+        return {"q": row(self.q), "qd": row(self.qd), "t": row([self.t])[0],
+                "steps": row([self.steps], torch.long)[0],
+                "ep_return": row([self.ep_return])[0], "target_params": row(self.target_params),
+                "sway_params": row(self.sway_params),
+                "episode": row([self.episode], torch.long)[0],
+                "seed": self.seed, "num_envs": 1}
+
+    def load_state_dict(self, sd: dict) -> None:
+        if int(sd["num_envs"]) != 1:
+            raise ValueError(f"env state was saved with env.num_envs={sd['num_envs']}, "
+                             "this env has env.num_envs=1")
+        current = self.state_dict()
+        for k in ("q", "qd", "target_params", "sway_params"):
+            if tuple(sd[k].shape) != tuple(current[k].shape):
+                raise ValueError(f"env state '{k}' has shape {tuple(sd[k].shape)}, expected "
+                                 f"{tuple(current[k].shape)} (different target/disturbance?)")
+        def row(k):
+            return tuple(sd[k].to(torch.float32).reshape(-1).numpy())
+
+        self.q, self.qd = row("q"), row("qd")
+        self.target_params, self.sway_params = row("target_params"), row("sway_params")
+        (self.t,), (self.ep_return,) = row("t"), row("ep_return")
+        self.steps = int(sd["steps"].reshape(-1)[0])
+        self.episode = int(sd["episode"].reshape(-1)[0])
+        self.seed = int(sd["seed"])
+
     def _uniforms(self, episode: int, k: int) -> list:
         """egac.sim.rng.uniform for env 0."""
         def mix32(x: int) -> int:
