@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import sys
@@ -261,6 +262,8 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
         "substeps": substeps,
         "check_finite": False,
         "isolated": bool(spec.get("isolated", False)),
+        # 1, 5 and 15 minutes: how busy the shared machine was around this record.
+        "loadavg_1_5_15": list(os.getloadavg()),
         **provenance.machine_info(),
     }
 
@@ -271,16 +274,17 @@ def _fmt(x: Any, spec: str) -> str:
 
 
 def format_table(records: list[dict[str, Any]]) -> str:
-    head = (f"{'backend':<9} {'device':<6} {'mode':<8} {'num_envs':>8} {'steps/s':>12} "
+    head = (f"{'backend':<15} {'device':<6} {'mode':<8} {'num_envs':>8} {'steps/s':>12} "
             f"{'ms/step':>10} {'compile_s':>9} {'peak_MB':>9} {'state_MB':>9}")
     lines = [head, "-" * len(head)]
     for r in records:
+        name = r["backend"] + (f"/{r['gym_backend']}" if r.get("gym_backend") else "")
         if "error" in r:
-            lines.append(f"{r['backend']:<9} {r['device']:<6} {r['mode']:<8} "
+            lines.append(f"{name:<15} {r['device']:<6} {r['mode']:<8} "
                          f"{r['num_envs']:>8}  error: {r['error']}")
             continue
         lines.append(
-            f"{r['backend']:<9} {r['device']:<6} {r['mode']:<8} {r['num_envs']:>8} "
+            f"{name:<15} {r['device']:<6} {r['mode']:<8} {r['num_envs']:>8} "
             f"{r['steps_per_s']:>12,.0f} {r['step_ms']:>10.3f} {_fmt(r['compile_s'], '9.1f')} "
             f"{r['peak_mem_mb']:>9.1f} {r['state_mb']:>9.3f}")
     ok = [r for r in records if "error" not in r]
