@@ -317,3 +317,14 @@ def test_masked_reset_matches_the_indexed_one(target: str, disturbance: str):
 def test_an_unknown_reset_mode_is_refused():
     with pytest.raises(ValueError, match="reset: must be one of auto, indexed, masked"):
         ARAEnv(EnvConfig(num_envs=2), reset="sometimes")
+
+
+@pytest.mark.parametrize("disturbance", ["none", "base_sway"])
+def test_compiled_step_follows_the_eager_step(disturbance):
+    """``env.compile=true`` traces the same physics (egac.sim.dynamics.servo_rhs, shared
+    with the scalar single env) into one graph: equal to the eager step to float32 rounding
+    over a rollout with resets, with plain gravity and with the base sway's extra terms."""
+    dist = DisturbanceConfig(kind=disturbance)
+    eager = rollout(make(disturbance=dist, max_episode_steps=40), 100)
+    compiled = rollout(make(disturbance=dist, max_episode_steps=40, compile=True), 100)
+    torch.testing.assert_close(compiled, eager, rtol=0, atol=1e-4)

@@ -20,7 +20,9 @@ enters as an inertial force).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -145,6 +147,132 @@ def wrap_angle(x: Tensor) -> Tensor:
     return torch.remainder(x + torch.pi, 2.0 * torch.pi) - torch.pi
 
 
+class TorchOps:
+    """The three operations of :func:`servo_rhs` that are not arithmetic, on tensors."""
+
+    pi = torch.pi
+
+    @staticmethod
+    def cos_sin(*xs: Tensor) -> tuple[list[Tensor], list[Tensor]]:
+        return [torch.cos(x) for x in xs], [torch.sin(x) for x in xs]
+
+    @staticmethod
+    def remainder(a: Tensor, b: float) -> Tensor:
+        return torch.remainder(a, b)
+
+    @staticmethod
+    def clamp(x: Tensor, lo: float, hi: float) -> Tensor:
+        return x.clamp(lo, hi)
+
+
+TORCH_OPS = TorchOps()
+
+
+def servo_rhs(p: ArmParams, qt: tuple, g: tuple | None, ops: Any,
+              limits: tuple, servo: bool = True) -> Callable[..., tuple]:
+    """``f(q1, q2, q3, q̇1, q̇2, q̇3) -> (q̈1, q̈2, q̈3)``: Eq. 31's forward dynamics under the
+    computed-torque PD servo, for joint targets ``qt`` and apparent gravity ``g`` (3-tuples;
+    None for plain gravity).
+
+    Written once for two number types: (n,) tensors (:func:`physics_substeps`, ``ops`` =
+    :data:`TORCH_OPS`) and float32 scalars (:mod:`egac.sim.scalar`, whose ``ops`` mirror
+    torch's rounding). Besides arithmetic it calls only ``ops.cos_sin``, ``ops.remainder``,
+    ``ops.clamp`` and ``ops.pi``; ``limits`` are the torque limits ``((lo, hi),)*3`` in the
+    caller's number type. Python-float constants enter both types rounded to float32 first
+    (torch's wrapped scalars, numpy's weak scalars), which keeps the two bit for bit equal.
+    """
+    m2, r2, m3, r3, l2, i1 = p.m2, p.r2, p.m3, p.r3, p.l2, p.i1
+    kp, kd, damping, grav = p.kp, p.kd, p.damping, p.gravity
+    (lo1, hi1), (lo2, hi2), (lo3, hi3) = limits
+    d22_0 = m2 * r2 * r2 + m3 * (l2 * l2 + r3 * r3)
+    d22_1 = 2.0 * m3 * l2 * r3
+    d23_0 = m3 * r3 * r3
+    d23_1 = m3 * l2 * r3
+    d33 = m3 * r3 * r3
+    pi = ops.pi
+    two_pi = pi + pi
+    qt1, qt2, qt3 = qt
+    gx, gy, gz = (None, None, None) if g is None else g
+
+    def f(q1, q2, q3, w1, w2, w3):
+        if g is None:
+            (c2, c3), (s2, s3) = ops.cos_sin(q2, q3)
+        else:
+            (c2, c3, c1), (s2, s3, s1) = ops.cos_sin(q2, q3, q1)
+        c23 = c2 * c3 - s2 * s3
+        s23 = s2 * c3 + c2 * s3
+        rho2 = r2 * c2
+        rho3 = l2 * c2 + r3 * c23
+        d11 = i1 + m2 * rho2 * rho2 + m3 * rho3 * rho3
+        d22 = d22_0 + d22_1 * c3
+        d23 = d23_0 + d23_1 * c3
+        dz3_2 = l2 * s2 + r3 * s23
+        dd11_2 = -2.0 * (m2 * rho2 * r2 * s2 + m3 * rho3 * dz3_2)
+        dd11_3 = -2.0 * m3 * rho3 * r3 * s23
+        hh = d23_1 * s3
+        b1 = w1 * (dd11_2 * w2 + dd11_3 * w3)
+        b2 = -0.5 * dd11_2 * w1 * w1 - hh * w3 * (2.0 * w2 + w3)
+        b3 = -0.5 * dd11_3 * w1 * w1 + hh * w2 * w2
+        g2z = m2 * rho2 + m3 * rho3
+        g3z = m3 * r3 * c23
+        gn2 = -grav * g2z
+        gn3 = -grav * g3z
+        if g is None:
+            g1, g2, g3 = 0.0, gn2, gn3
+        else:
+            gh = c1 * gx + s1 * gy
+            gt = c1 * gy - s1 * gx
+            g1 = -(m2 * rho2 + m3 * rho3) * gt
+            g2 = (m2 * r2 * s2 + m3 * dz3_2) * gh + g2z * gz
+            g3 = m3 * r3 * s23 * gh + g3z * gz
+        if servo:
+            # Joint 1's error is wrapped so the turntable takes the short way round.
+            e1 = ops.remainder(qt1 - q1 + pi, two_pi) - pi
+            u1 = kp * e1 - kd * w1
+            u2 = kp * (qt2 - q2) - kd * w2
+            u3 = kp * (qt3 - q3) - kd * w3
+            t1 = ops.clamp(d11 * u1 + b1, lo1, hi1)
+            t2 = ops.clamp(d22 * u2 + d23 * u3 + b2 + gn2, lo2, hi2)
+            t3 = ops.clamp(d23 * u2 + d33 * u3 + b3 + gn3, lo3, hi3)
+            r1, rr2, rr3 = t1 - b1 - g1, t2 - b2 - g2, t3 - b3 - g3
+        else:
+            r1, rr2, rr3 = -b1 - g1, -b2 - g2, -b3 - g3
+        if damping:
+            r1, rr2, rr3 = r1 - damping * w1, rr2 - damping * w2, rr3 - damping * w3
+        inv_det = 1.0 / (d22 * d33 - d23 * d23)
+        return r1 / d11, (d33 * rr2 - d23 * rr3) * inv_det, (d22 * rr3 - d23 * rr2) * inv_det
+
+    return f
+
+
+def integrate(f: Callable[..., tuple], q: tuple, qd: tuple, h: float, substeps: int,
+              rk4: bool) -> tuple[tuple, tuple]:
+    """``substeps`` steps of length ``h`` of q̈ = f(q, q̇) (3-tuples of either number type
+    of :func:`servo_rhs`): classic RK4, or semi-implicit (symplectic) Euler — velocity
+    first, then position."""
+    q1, q2, q3 = q
+    w1, w2, w3 = qd
+    for _ in range(substeps):
+        if rk4:
+            x = (q1, q2, q3, w1, w2, w3)
+            k1 = (w1, w2, w3, *f(*x))
+            x2 = tuple(a + 0.5 * h * k for a, k in zip(x, k1, strict=True))
+            k2 = (x2[3], x2[4], x2[5], *f(*x2))
+            x3 = tuple(a + 0.5 * h * k for a, k in zip(x, k2, strict=True))
+            k3 = (x3[3], x3[4], x3[5], *f(*x3))
+            x4 = tuple(a + h * k for a, k in zip(x, k3, strict=True))
+            k4 = (x4[3], x4[4], x4[5], *f(*x4))
+            q1, q2, q3, w1, w2, w3 = (
+                a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)
+            )
+        else:
+            a1, a2, a3 = f(q1, q2, q3, w1, w2, w3)
+            w1, w2, w3 = w1 + h * a1, w2 + h * a2, w3 + h * a3
+            q1, q2, q3 = q1 + h * w1, q2 + h * w2, q3 + h * w3
+    return (q1, q2, q3), (w1, w2, w3)
+
+
 def physics_substeps(
     q: Tensor, qd: Tensor, q_target: Tensor, g_vec: Tensor | None, p: ArmParams, h: float,
     substeps: int, integrator: str = "semi_implicit_euler", servo: bool = True,
@@ -164,88 +292,14 @@ def physics_substeps(
     same equations as :func:`terms`, without stacking, so eager mode does few large ops
     and the compiler can vectorise one fused loop.
     """
-    m2, r2, m3, r3, l2, i1 = p.m2, p.r2, p.m3, p.r3, p.l2, p.i1
-    kp, kd, damping, grav = p.kp, p.kd, p.damping, p.gravity
-    lim1, lim2, lim3 = p.torque_limit
-    d22_0 = m2 * r2 * r2 + m3 * (l2 * l2 + r3 * r3)
-    d22_1 = 2.0 * m3 * l2 * r3
-    d23_0 = m3 * r3 * r3
-    d23_1 = m3 * l2 * r3
-    d33 = m3 * r3 * r3
-    two_pi = 2.0 * torch.pi
-    qt1, qt2, qt3 = (x.contiguous() for x in q_target.unbind(-1))
-    gx = gy = gz = None
-    if g_vec is not None:
-        gx, gy, gz = (x.contiguous() for x in g_vec.unbind(-1))
-
-    def f(q1, q2, q3, w1, w2, w3):
-        c2, s2 = torch.cos(q2), torch.sin(q2)
-        c3, s3 = torch.cos(q3), torch.sin(q3)
-        c23 = c2 * c3 - s2 * s3
-        s23 = s2 * c3 + c2 * s3
-        rho2 = r2 * c2
-        rho3 = l2 * c2 + r3 * c23
-        d11 = i1 + m2 * rho2 * rho2 + m3 * rho3 * rho3
-        d22 = d22_0 + d22_1 * c3
-        d23 = d23_0 + d23_1 * c3
-        dz3_2 = l2 * s2 + r3 * s23
-        dd11_2 = -2.0 * (m2 * rho2 * r2 * s2 + m3 * rho3 * dz3_2)
-        dd11_3 = -2.0 * m3 * rho3 * r3 * s23
-        hh = d23_1 * s3
-        b1 = w1 * (dd11_2 * w2 + dd11_3 * w3)
-        b2 = -0.5 * dd11_2 * w1 * w1 - hh * w3 * (2.0 * w2 + w3)
-        b3 = -0.5 * dd11_3 * w1 * w1 + hh * w2 * w2
-        g2z = m2 * rho2 + m3 * rho3
-        g3z = m3 * r3 * c23
-        gn2 = -grav * g2z
-        gn3 = -grav * g3z
-        if g_vec is None:
-            g1, g2, g3 = 0.0, gn2, gn3
-        else:
-            c1, s1 = torch.cos(q1), torch.sin(q1)
-            gh = c1 * gx + s1 * gy
-            gt = c1 * gy - s1 * gx
-            g1 = -(m2 * rho2 + m3 * rho3) * gt
-            g2 = (m2 * r2 * s2 + m3 * dz3_2) * gh + g2z * gz
-            g3 = m3 * r3 * s23 * gh + g3z * gz
-        if servo:
-            # Joint 1's error is wrapped so the turntable takes the short way round.
-            e1 = torch.remainder(qt1 - q1 + torch.pi, two_pi) - torch.pi
-            u1 = kp * e1 - kd * w1
-            u2 = kp * (qt2 - q2) - kd * w2
-            u3 = kp * (qt3 - q3) - kd * w3
-            t1 = (d11 * u1 + b1).clamp(-lim1, lim1)
-            t2 = (d22 * u2 + d23 * u3 + b2 + gn2).clamp(-lim2, lim2)
-            t3 = (d23 * u2 + d33 * u3 + b3 + gn3).clamp(-lim3, lim3)
-            r1, rr2, rr3 = t1 - b1 - g1, t2 - b2 - g2, t3 - b3 - g3
-        else:
-            r1, rr2, rr3 = -b1 - g1, -b2 - g2, -b3 - g3
-        if damping:
-            r1, rr2, rr3 = r1 - damping * w1, rr2 - damping * w2, rr3 - damping * w3
-        inv_det = 1.0 / (d22 * d33 - d23 * d23)
-        return r1 / d11, (d33 * rr2 - d23 * rr3) * inv_det, (d22 * rr3 - d23 * rr2) * inv_det
-
+    qt = tuple(x.contiguous() for x in q_target.unbind(-1))
+    g = None if g_vec is None else tuple(x.contiguous() for x in g_vec.unbind(-1))
+    limits = tuple((-x, x) for x in p.torque_limit)
+    f = servo_rhs(p, qt, g, TORCH_OPS, limits, servo)
     q1, q2, q3 = (x.contiguous() for x in q.unbind(-1))
     w1, w2, w3 = (x.contiguous() for x in qd.unbind(-1))
-    for _ in range(substeps):
-        if integrator == "rk4":
-            x = (q1, q2, q3, w1, w2, w3)
-            k1 = (w1, w2, w3, *f(*x))
-            x2 = tuple(a + 0.5 * h * k for a, k in zip(x, k1, strict=True))
-            k2 = (x2[3], x2[4], x2[5], *f(*x2))
-            x3 = tuple(a + 0.5 * h * k for a, k in zip(x, k2, strict=True))
-            k3 = (x3[3], x3[4], x3[5], *f(*x3))
-            x4 = tuple(a + h * k for a, k in zip(x, k3, strict=True))
-            k4 = (x4[3], x4[4], x4[5], *f(*x4))
-            q1, q2, q3, w1, w2, w3 = (
-                a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-                for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)
-            )
-        else:
-            # Semi-implicit (symplectic) Euler: velocity first, then position.
-            a1, a2, a3 = f(q1, q2, q3, w1, w2, w3)
-            w1, w2, w3 = w1 + h * a1, w2 + h * a2, w3 + h * a3
-            q1, q2, q3 = q1 + h * w1, q2 + h * w2, q3 + h * w3
+    (q1, q2, q3), (w1, w2, w3) = integrate(f, (q1, q2, q3), (w1, w2, w3), h, substeps,
+                                           integrator == "rk4")
     # Returned as (n, 3) views of (3, n) storage, so the next call's per-joint rows are
     # contiguous again (strided rows keep the compiler from vectorising the loop).
     return torch.stack((q1, q2, q3), 0).T, torch.stack((w1, w2, w3), 0).T

@@ -36,7 +36,7 @@ import torch
 
 from egac.sim import kinematics as kin
 from egac.sim.config import DisturbanceConfig, EnvConfig, TargetConfig
-from egac.sim.dynamics import ArmParams
+from egac.sim.dynamics import ArmParams, integrate, servo_rhs
 from egac.sim.rng import _M32, _MUL
 from egac.sim.targets import SPIRAL_TURNS, BaseSway, Target
 
@@ -58,7 +58,11 @@ def unsupported(env_cfg: EnvConfig, device: torch.device) -> str | None:
 
 
 class _Torch:
-    """torch's float32 CPU kernels on small preallocated tensors, numpy scalars in and out."""
+    """torch's float32 CPU kernels on small preallocated tensors, numpy scalars in and out;
+    with :meth:`remainder`, :meth:`clamp` and :attr:`pi` the ``ops`` of
+    :func:`egac.sim.dynamics.servo_rhs` on scalars."""
+
+    pi = F(math.pi)
 
     def __init__(self) -> None:
         self._bufs: dict[tuple[str, int], tuple[torch.Tensor, ...]] = {}
@@ -93,6 +97,14 @@ class _Torch:
         xn[:] = xs
         torch.atan2(y, x, out=o)
         return list(on)
+
+    @staticmethod
+    def remainder(a: np.float32, b: np.float32) -> np.float32:
+        return _remainder(a, b)
+
+    @staticmethod
+    def clamp(x: np.float32, lo: np.float32, hi: np.float32) -> np.float32:
+        return _clamp(x, lo, hi)
 
     def norm3(self, x: np.float32, y: np.float32, z: np.float32) -> np.float32:
         v, o, vn, on = self._buf("norm3", 3, 1)
@@ -373,90 +385,11 @@ class ScalarARAEnv:
 
     # ---------------------------------------------------------------- physics
     def _physics(self, q, qd, qt, g_vec) -> tuple:
-        """egac.sim.dynamics.physics_substeps (servo on)."""
-        p = self.params
-        m2, r2, m3, r3, l2, i1 = p.m2, p.r2, p.m3, p.r3, p.l2, p.i1
-        kp, kd, damping, grav = p.kp, p.kd, p.damping, p.gravity
-        lim1, lim2, lim3 = (F(x) for x in p.torque_limit)
-        nlim1, nlim2, nlim3 = (F(-x) for x in p.torque_limit)
-        d22_0 = m2 * r2 * r2 + m3 * (l2 * l2 + r3 * r3)
-        d22_1 = 2.0 * m3 * l2 * r3
-        d23_0 = m3 * r3 * r3
-        d23_1 = m3 * l2 * r3
-        d33 = m3 * r3 * r3
-        two_pi, pi = F(2.0 * math.pi), F(math.pi)
-        qt1, qt2, qt3 = qt
-        sway = g_vec is not None
-        if sway:
-            gx, gy, gz = g_vec
-        cos_sin = self._t.cos_sin
-
-        def f(q1, q2, q3, w1, w2, w3):
-            if sway:
-                (c2, c3, c1), (s2, s3, s1) = cos_sin(q2, q3, q1)
-            else:
-                (c2, c3), (s2, s3) = cos_sin(q2, q3)
-            c23 = c2 * c3 - s2 * s3
-            s23 = s2 * c3 + c2 * s3
-            rho2 = r2 * c2
-            rho3 = l2 * c2 + r3 * c23
-            d11 = i1 + m2 * rho2 * rho2 + m3 * rho3 * rho3
-            d22 = d22_0 + d22_1 * c3
-            d23 = d23_0 + d23_1 * c3
-            dz3_2 = l2 * s2 + r3 * s23
-            dd11_2 = -2.0 * (m2 * rho2 * r2 * s2 + m3 * rho3 * dz3_2)
-            dd11_3 = -2.0 * m3 * rho3 * r3 * s23
-            hh = d23_1 * s3
-            b1 = w1 * (dd11_2 * w2 + dd11_3 * w3)
-            b2 = -0.5 * dd11_2 * w1 * w1 - hh * w3 * (2.0 * w2 + w3)
-            b3 = -0.5 * dd11_3 * w1 * w1 + hh * w2 * w2
-            g2z = m2 * rho2 + m3 * rho3
-            g3z = m3 * r3 * c23
-            gn2 = -grav * g2z
-            gn3 = -grav * g3z
-            if not sway:
-                g1, g2, g3 = 0.0, gn2, gn3
-            else:
-                gh = c1 * gx + s1 * gy
-                gt = c1 * gy - s1 * gx
-                g1 = -(m2 * rho2 + m3 * rho3) * gt
-                g2 = (m2 * r2 * s2 + m3 * dz3_2) * gh + g2z * gz
-                g3 = m3 * r3 * s23 * gh + g3z * gz
-            e1 = _remainder(qt1 - q1 + pi, two_pi) - pi
-            u1 = kp * e1 - kd * w1
-            u2 = kp * (qt2 - q2) - kd * w2
-            u3 = kp * (qt3 - q3) - kd * w3
-            t1 = _clamp(d11 * u1 + b1, nlim1, lim1)
-            t2 = _clamp(d22 * u2 + d23 * u3 + b2 + gn2, nlim2, lim2)
-            t3 = _clamp(d23 * u2 + d33 * u3 + b3 + gn3, nlim3, lim3)
-            r1, rr2, rr3 = t1 - b1 - g1, t2 - b2 - g2, t3 - b3 - g3
-            if damping:
-                r1, rr2, rr3 = r1 - damping * w1, rr2 - damping * w2, rr3 - damping * w3
-            inv_det = 1.0 / (d22 * d33 - d23 * d23)
-            return r1 / d11, (d33 * rr2 - d23 * rr3) * inv_det, (d22 * rr3 - d23 * rr2) * inv_det
-
-        h = self._h
-        q1, q2, q3 = q
-        w1, w2, w3 = qd
-        for _ in range(self._substeps):
-            if self._rk4:
-                x = (q1, q2, q3, w1, w2, w3)
-                k1 = (w1, w2, w3, *f(*x))
-                x2 = tuple(a + 0.5 * h * k for a, k in zip(x, k1, strict=True))
-                k2 = (x2[3], x2[4], x2[5], *f(*x2))
-                x3 = tuple(a + 0.5 * h * k for a, k in zip(x, k2, strict=True))
-                k3 = (x3[3], x3[4], x3[5], *f(*x3))
-                x4 = tuple(a + h * k for a, k in zip(x, k3, strict=True))
-                k4 = (x4[3], x4[4], x4[5], *f(*x4))
-                q1, q2, q3, w1, w2, w3 = (
-                    a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-                    for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)
-                )
-            else:
-                a1, a2, a3 = f(q1, q2, q3, w1, w2, w3)
-                w1, w2, w3 = w1 + h * a1, w2 + h * a2, w3 + h * a3
-                q1, q2, q3 = q1 + h * w1, q2 + h * w2, q3 + h * w3
-        return (q1, q2, q3), (w1, w2, w3)
+        """egac.sim.dynamics.physics_substeps (servo on): the same servo_rhs and integrate,
+        on float32 scalars."""
+        limits = tuple((F(-x), F(x)) for x in self.params.torque_limit)
+        f = servo_rhs(self.params, qt, g_vec, self._t, limits)
+        return integrate(f, q, qd, self._h, self._substeps, self._rk4)
 
     # ------------------------------------------------------------------- step
     def step(self, action: Sequence[float]) -> tuple:
