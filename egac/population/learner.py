@@ -98,6 +98,64 @@ def _as_function(module: nn.Module, params: dict[str, Tensor]) -> Callable[..., 
     return lambda *inputs: functional_call(module, params, inputs)
 
 
+def keep(mask: Tensor | None, new: Tensor, old: Tensor) -> Tensor:
+    """``new`` for active members, ``old`` for the others (mask ``(K,)``; None: all)."""
+    if mask is None:
+        return new
+    return torch.where(mask.view((-1,) + (1,) * (new.dim() - 1)), new, old)
+
+
+class MaskCache:
+    """``active`` (K bools) as a bool tensor on the device, viewed as ``shape``, or None
+    when all are set and ``none_when_all``; cached, since the set changes a few times a
+    run, so the copy to the device is rare."""
+
+    def __init__(self, device: torch.device | str, shape: tuple[int, ...] = (-1,),
+                 none_when_all: bool = True) -> None:
+        self.device, self.shape, self.none_when_all = device, shape, none_when_all
+        self._cache: dict[tuple[bool, ...], Tensor] = {}
+
+    def __call__(self, active: Sequence[bool]) -> Tensor | None:
+        key = tuple(bool(a) for a in active)
+        if self.none_when_all and all(key):
+            return None
+        if key not in self._cache:
+            self._cache[key] = torch.tensor(key, device=self.device).view(self.shape)
+        return self._cache[key]
+
+
+@torch.no_grad()
+def masked_adam_(params: list[Tensor], grads: list[Tensor], exp_avg: list[Tensor],
+                 exp_avg_sq: list[Tensor], step: Tensor, lr: Tensor, betas: tuple[float, float],
+                 eps: float, mask: Tensor | None) -> None:
+    """Adam over stacked ``(K, ...)`` tensors in place, each member with its learning rate
+    ``lr (K,)`` and its (already counted) ``step (K,)``: the arithmetic of
+    :func:`egac.algos.functional.adam_step`, the bias corrections in float64 as there, kept
+    only where ``mask`` is set. Inductor fuses it into a pass or two."""
+    b1, b2 = betas
+    t64 = step.to(torch.float64)
+    step_size = (lr / (1.0 - b1 ** t64)).to(torch.float32)
+    bc2_sqrt = (1.0 - b2 ** t64).sqrt().to(torch.float32)
+    for p, g, m, v in zip(params, grads, exp_avg, exp_avg_sq, strict=True):
+        shape = (-1,) + (1,) * (p.dim() - 1)
+        m_new = m.lerp(g, 1.0 - b1)
+        v_new = (v * b2).addcmul_(g, g, value=1.0 - b2)
+        p_new = p - step_size.view(shape) * (m_new / (v_new.sqrt()
+                                                      / bc2_sqrt.view(shape)).add_(eps))
+        m.copy_(keep(mask, m_new, m))
+        v.copy_(keep(mask, v_new, v))
+        p.copy_(keep(mask, p_new, p))
+
+
+@torch.no_grad()
+def masked_soft_update_(targets: list[Tensor], params: list[Tensor], tau: Tensor,
+                        mask: Tensor | None) -> None:
+    """Polyak step θ' ← τθ + (1 − τ)θ' (Eq. 10-11) over stacked tensors, each member with
+    its ``tau (K,)``; targets of inactive members stay."""
+    for t, p in zip(targets, params, strict=True):
+        t.copy_(keep(mask, t.lerp(p, tau.view((-1,) + (1,) * (p.dim() - 1))), t))
+
+
 class PopulationLearner:
     """K members of one algorithm (DDPG or Eg-ac), stacked.
 
@@ -193,8 +251,10 @@ class PopulationLearner:
         self.n_updates = [0] * k
         """Each member's update count (its solo learner's ``n_updates``)."""
         self._last_actor_loss = torch.zeros(k, device=device)
-        self._masks: dict[tuple[bool, ...], Tensor] = {}
-        self._act_masks: dict[tuple[bool, ...], Tensor] = {}
+        self._mask = MaskCache(device)
+        """Members' ``active`` as a ``(K,)`` device mask, None when all are."""
+        self._host_mask = MaskCache(device, (-1, 1, 1), none_when_all=False)
+        """A host ``(K,)`` bool pattern as a ``(K, 1, 1)`` device tensor (acting)."""
         self.action_bound = float(action_bound)
         self._obs_scale = first.actor.obs_scale
         self._learning_starts = [c.algo.learning_starts for c in cfgs]
@@ -302,14 +362,6 @@ class PopulationLearner:
             self._act_count[i] += o
         return a
 
-    def _host_mask(self, values: Sequence[bool]) -> Tensor:
-        """A host ``(K,)`` bool pattern as a ``(K, 1, 1)`` device tensor, cached (the
-        patterns change a few times a run, so the copy to the device is rare)."""
-        key = tuple(bool(v) for v in values)
-        if key not in self._act_masks:
-            self._act_masks[key] = torch.tensor(key, device=self.device).view(-1, 1, 1)
-        return self._act_masks[key]
-
     # ---------------------------------------------------------------------- learning
     def _fn(self, net: str, params: list[Tensor], target: bool = False) -> Callable[..., Any]:
         """Network ``net`` of all members as a function of stacked ``params`` (bmm), or of
@@ -391,23 +443,6 @@ class PopulationLearner:
         on = torch.tensor([x is not None for x in got], device=self.device)
         return a_e, eta, on
 
-    def _mask(self, active: Sequence[bool]) -> Tensor | None:
-        """``active`` as a ``(K,)`` bool tensor on the device, or ``None`` when all are
-        (cached: the set changes a few times a run, so the copy to the device is rare)."""
-        key = tuple(bool(a) for a in active)
-        if all(key):
-            return None
-        if key not in self._masks:
-            self._masks[key] = torch.tensor(key, device=self.device)
-        return self._masks[key]
-
-    @staticmethod
-    def _keep(mask: Tensor | None, new: Tensor, old: Tensor) -> Tensor:
-        """``new`` for active members, ``old`` for the others (mask ``(K,)``)."""
-        if mask is None:
-            return new
-        return torch.where(mask.view((-1,) + (1,) * (new.dim() - 1)), new, old)
-
     @torch.no_grad()
     def _adam_members(self, net: str, grads: list[Tensor], active: Sequence[bool]) -> None:
         """Eager Adam: each active member's step on its own rows, one ``torch._fused_adam_``
@@ -438,36 +473,19 @@ class PopulationLearner:
 
     @torch.no_grad()
     def _adam_stacked(self, net: str, grads: list[Tensor], mask: Tensor) -> None:
-        """Adam of all members over the stacked tensors, for the compiled update (inductor
-        fuses it into a pass or two): :func:`egac.algos.functional.adam_step`'s arithmetic
-        with each member's learning rate (``(K,)``, the bias corrections in float64, as
-        there), kept only where ``mask`` (``(K,)`` bool) is set."""
-        b1, b2 = self.betas
+        """Adam of all members over the stacked tensors, for the compiled update
+        (:func:`masked_adam_`), kept only where ``mask`` (``(K,)`` bool) is set."""
         step = self.steps[net]
         step.copy_(step + mask.to(step.dtype))
-        t64 = step.to(torch.float64)
-        step_size = (self.lr[net] / (1.0 - b1 ** t64)).to(torch.float32)
-        bc2_sqrt = (1.0 - b2 ** t64).sqrt().to(torch.float32)
-        for i, p in enumerate(self.params[net]):
-            g, m, v = grads[i], self.exp_avg[net][i], self.exp_avg_sq[net][i]
-            shape = (-1,) + (1,) * (p.dim() - 1)
-            m_new = m.lerp(g, 1.0 - b1)
-            v_new = (v * b2).addcmul_(g, g, value=1.0 - b2)
-            p_new = p - step_size.view(shape) * (m_new / (v_new.sqrt()
-                                                          / bc2_sqrt.view(shape)).add_(self.eps))
-            m.copy_(self._keep(mask, m_new, m))
-            v.copy_(self._keep(mask, v_new, v))
-            p.copy_(self._keep(mask, p_new, p))
+        masked_adam_(self.params[net], grads, self.exp_avg[net], self.exp_avg_sq[net], step,
+                     self.lr[net], self.betas, self.eps, mask)
 
     @torch.no_grad()
     def _soft_update_stacked(self, mask: Tensor) -> None:
         """Polyak step of all members' targets over the stacked tensors, each member with
         its τ (``(K,)``), kept only where ``mask`` is set (for the compiled update)."""
         for net in ("actor", "critic"):
-            for i, p in enumerate(self.params[net]):
-                t = self.targets[net][i]
-                t.copy_(self._keep(mask, t.lerp(p, self.tau.view((-1,) + (1,) * (p.dim() - 1))),
-                                   t))
+            masked_soft_update_(self.targets[net], self.params[net], self.tau, mask)
 
     def _compiled_update(self, mask: Tensor, batch: Batch, tin: tuple[Tensor, ...]
                          ) -> tuple[Tensor, Tensor]:
@@ -512,7 +530,7 @@ class PopulationLearner:
             loss_q, loss_pi = loss_q.detach(), loss_pi.detach()
         for k, a in enumerate(active):
             self.n_updates[k] += a
-        self._last_actor_loss = self._keep(mask, loss_pi, self._last_actor_loss)
+        self._last_actor_loss = keep(mask, loss_pi, self._last_actor_loss)
         if mask is not None:
             loss_q, loss_pi = (torch.where(mask, x, torch.zeros_like(x)) for x in (loss_q, loss_pi))
         return {"critic_loss": loss_q, "actor_loss": loss_pi}

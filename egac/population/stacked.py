@@ -33,7 +33,12 @@ from egac.algos.base import OffPolicyLearner
 from egac.algos.functional import Adam, in_precision
 from egac.checks import ConfigError
 from egac.config import ALGOS, Config
-from egac.population.learner import stacked_module
+from egac.population.learner import (
+    MaskCache,
+    masked_adam_,
+    masked_soft_update_,
+    stacked_module,
+)
 
 log = logging.getLogger(__name__)
 
@@ -48,13 +53,6 @@ def stack(per_member: list[list[Tensor]]) -> list[Tensor]:
             m[i].data = s[k]
         stacked.append(s)
     return stacked
-
-
-def keep(mask: Tensor | None, new: Tensor, old: Tensor) -> Tensor:
-    """``new`` for active members, ``old`` for the others (mask ``(K,)``; None: all)."""
-    if mask is None:
-        return new
-    return torch.where(mask.view((-1,) + (1,) * (new.dim() - 1)), new, old)
 
 
 def scored(*q: Tensor) -> Callable[..., Any]:
@@ -130,7 +128,8 @@ class StackedMembers:
         self.stacked_targets = {n: stacked_module(m, k) for n, m in first.targets.items()}
         self.n_updates = [0] * k
         """Each member's update count."""
-        self._masks: dict[tuple[bool, ...], Tensor] = {}
+        self.mask = MaskCache(self.device)
+        """Members' ``active`` as a ``(K,)`` device mask, None when all are."""
 
     def add_group(self, name: str, per_member: list[list[Tensor]],
                   opts: Sequence[Adam] | None, lrs: Sequence[float]) -> None:
@@ -174,46 +173,22 @@ class StackedMembers:
         """Target network ``net`` of all members, as it is now."""
         return self.fn(self.stacked_targets[net], self.param_names[net], self.targets[net])
 
-    def mask(self, active: Sequence[bool]) -> Tensor | None:
-        """``active`` as a ``(K,)`` bool tensor on the device, or ``None`` when all are
-        (cached: the set changes a few times a run, so the copy to the device is rare)."""
-        key = tuple(bool(a) for a in active)
-        if all(key):
-            return None
-        if key not in self._masks:
-            self._masks[key] = torch.tensor(key, device=self.device)
-        return self._masks[key]
-
     @torch.no_grad()
     def adam(self, name: str, grads: list[Tensor], mask: Tensor | None) -> None:
-        """:func:`egac.algos.functional.adam_step` of group ``name`` for the active members
-        at once, each with its learning rate (the bias corrections in float64, as there).
-        An inactive member's step count stays, so its next step is its own."""
-        b1, b2 = self.betas
+        """:func:`egac.population.learner.masked_adam_` of group ``name`` for the active
+        members at once, each with its learning rate. An inactive member's step count
+        stays, so its next step is its own."""
         step = self.steps[name]
         step.add_(1 if mask is None else mask.to(step.dtype))
-        t64 = step.to(torch.float64)
-        step_size = (self.lr[name] / (1.0 - b1 ** t64)).to(torch.float32)
-        bc2_sqrt = (1.0 - b2 ** t64).sqrt().to(torch.float32)
-        for i, p in enumerate(self.params[name]):
-            g, m, v = grads[i], self.exp_avg[name][i], self.exp_avg_sq[name][i]
-            shape = (-1,) + (1,) * (p.dim() - 1)
-            m_new = m.lerp(g, 1.0 - b1)
-            v_new = (v * b2).addcmul_(g, g, value=1.0 - b2)
-            p_new = p - step_size.view(shape) * (m_new / (v_new.sqrt()
-                                                          / bc2_sqrt.view(shape)).add_(self.eps))
-            m.copy_(keep(mask, m_new, m))
-            v.copy_(keep(mask, v_new, v))
-            p.copy_(keep(mask, p_new, p))
+        masked_adam_(self.params[name], grads, self.exp_avg[name], self.exp_avg_sq[name],
+                     step, self.lr[name], self.betas, self.eps, mask)
 
     @torch.no_grad()
     def soft_update(self, nets: Sequence[str], mask: Tensor | None) -> None:
         """Polyak step θ' ← τθ + (1 − τ)θ' of the targets of ``nets``, each member with its
         τ (Eq. 10-11); inactive members' targets stay."""
         for net in nets:
-            for t, p in zip(self.targets[net], self.params[net], strict=True):
-                tau = self.tau.view((-1,) + (1,) * (p.dim() - 1))
-                t.copy_(keep(mask, t.lerp(p, tau), t))
+            masked_soft_update_(self.targets[net], self.params[net], self.tau, mask)
 
     # ------------------------------------------------------------------- the members
     def member_state_dict(self, k: int) -> dict[str, Any]:
