@@ -132,15 +132,7 @@ class PopulationSAC(StackedMembers):
                                         self.gamma.unsqueeze(-1), ent_coef.unsqueeze(-1),
                                         self._log_scale, None, eps_next)
 
-        def critic_total(pc: list[Tensor]) -> tuple[Tensor, Tensor]:
-            q1, q2 = self.network("critic", pc)(obs, action)
-            losses = vmap(lambda q1, q2, y: compute_loss_q(scored(q1, q2), batch, y))(
-                q1, q2, q_target)
-            return losses.sum(), losses.detach()
-
-        grads, (_, loss_q) = grad_and_value(critic_total, has_aux=True)(
-            [p.detach() for p in self.params["critic"]])
-        self.adam("critic", grads, mask)
+        loss_q = self.critic_step(compute_loss_q, batch, q_target, mask)
         critic = self.network("critic")  # as it is after its step
 
         def actor_total(a: Tensor, lp: Tensor) -> tuple[Tensor, Tensor]:

@@ -26,11 +26,12 @@ from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
-from torch.func import functional_call
+from torch.func import functional_call, grad_and_value, vmap
 from torch.utils._pytree import tree_map
 
 from egac.algos.base import OffPolicyLearner
 from egac.algos.functional import Adam, in_precision
+from egac.buffer import Batch
 from egac.checks import ConfigError
 from egac.config import ALGOS, Config
 from egac.population.learner import (
@@ -172,6 +173,22 @@ class StackedMembers:
     def target(self, net: str) -> Callable[..., Any]:
         """Target network ``net`` of all members, as it is now."""
         return self.fn(self.stacked_targets[net], self.param_names[net], self.targets[net])
+
+    def critic_step(self, loss_q: Callable[..., Tensor], batch: Batch, q_target: Tensor,
+                    mask: Tensor | None) -> Tensor:
+        """One Adam step of the active members' twin critics on the solo loss
+        ``loss_q(critic, batch, y)`` (TD3's or SAC's ``compute_loss_q``), vmapped over the
+        members' values from the stacked critic; returns the ``(K,)`` losses."""
+        def critic_total(pc: list[Tensor]) -> tuple[Tensor, Tensor]:
+            q1, q2 = self.network("critic", pc)(batch.obs, batch.action)
+            losses = vmap(lambda q1, q2, y: loss_q(scored(q1, q2), batch, y))(
+                q1, q2, q_target)
+            return losses.sum(), losses.detach()
+
+        grads, (_, losses) = grad_and_value(critic_total, has_aux=True)(
+            [p.detach() for p in self.params["critic"]])
+        self.adam("critic", grads, mask)
+        return losses
 
     @torch.no_grad()
     def adam(self, name: str, grads: list[Tensor], mask: Tensor | None) -> None:
