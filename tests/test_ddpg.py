@@ -17,12 +17,14 @@ OBS, ACT, BOUND = 9, 3, 0.05
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
-def small_cfg(**kw: Any) -> DDPGConfig:
+def small_cfg(cls: type[DDPGConfig] = DDPGConfig, **kw: Any) -> Any:
+    """Small networks and buffer for fast learner tests (DDPG's, or another learner's
+    config class: test_td3 and test_sac use it too)."""
     base: dict[str, Any] = dict(actor_hidden=[32, 32], critic_state_hidden=[32],
                                 critic_action_hidden=[32], critic_joint_hidden=[32],
                                 batch_size=32, learning_starts=32, buffer_size=1000,
                                 compile=False)
-    return DDPGConfig(**{**base, **kw})
+    return cls(**{**base, **kw})
 
 
 def random_batch(n: int = 64, seed: int = 0) -> Batch:
@@ -279,14 +281,10 @@ def test_default_config_is_valid_and_follows_the_paper() -> None:
     assert cfg.dropout == 0.0
 
 
-def test_ddpg_beats_a_random_policy_on_a_reach_the_target_bandit() -> None:
-    """One-step task: obs = target (scaled ×20, as a normalised observation would be),
-    reward −‖target − a‖, every step terminal. The paper's action bound and noise."""
-    torch.manual_seed(0)
-    cfg = small_cfg(actor_hidden=[64, 64], critic_state_hidden=[64], critic_action_hidden=[64],
-                    critic_joint_hidden=[64], dropout=0.0, batch_size=100,
-                    learning_starts=100, buffer_size=10_000)
-    agent = DDPG(3, 3, BOUND, cfg, seed=0)
+def reach_bandit(agent: Any, cfg: Any) -> tuple[Tensor, Tensor]:
+    """Train ``agent`` (3-d obs and action) 300 rounds of 16 on the one-step task of
+    :func:`test_ddpg_beats_a_random_policy_on_a_reach_the_target_bandit`; its mean
+    deterministic error on 2000 held-out targets and a random policy's."""
     buf = ReplayBuffer(cfg.buffer_size, 3, 3, seed=0)
     g = torch.Generator().manual_seed(1000)
 
@@ -304,4 +302,16 @@ def test_ddpg_beats_a_random_policy_on_a_reach_the_target_bandit() -> None:
     test = targets(2000)
     trained = (test - agent.act(20 * test, step, explore=False)).norm(dim=-1).mean()
     random = (test - (torch.rand(2000, 3, generator=g) * 2 - 1) * BOUND).norm(dim=-1).mean()
+    return trained, random
+
+
+def test_ddpg_beats_a_random_policy_on_a_reach_the_target_bandit() -> None:
+    """One-step task: obs = target (scaled ×20, as a normalised observation would be),
+    reward −‖target − a‖, every step terminal. The paper's action bound and noise."""
+    torch.manual_seed(0)
+    cfg = small_cfg(actor_hidden=[64, 64], critic_state_hidden=[64], critic_action_hidden=[64],
+                    critic_joint_hidden=[64], dropout=0.0, batch_size=100,
+                    learning_starts=100, buffer_size=10_000)
+    agent = DDPG(3, 3, BOUND, cfg, seed=0)
+    trained, random = reach_bandit(agent, cfg)
     assert trained < 0.5 * random

@@ -6,39 +6,18 @@ from typing import Any
 
 import pytest
 import torch
-from torch import Tensor, nn
+from test_ddpg import ACT, BOUND, OBS, params, random_batch, reach_bandit
+from test_ddpg import small_cfg as ddpg_small_cfg
 
 from egac.algos import SAC, DDPGConfig, SACConfig
 from egac.algos.sac import compute_loss_ent_coef, compute_q_target
-from egac.buffer import Batch, ReplayBuffer
-
-OBS, ACT, BOUND = 9, 3, 0.05
-
+from egac.buffer import Batch
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def small_cfg(**kw: Any) -> SACConfig:
-    base: dict[str, Any] = dict(actor_hidden=[32, 32], critic_state_hidden=[32],
-                                critic_action_hidden=[32], critic_joint_hidden=[32],
-                                batch_size=32, learning_starts=32, buffer_size=1000,
-                                compile=False)
-    return SACConfig(**{**base, **kw})
-
-
-def random_batch(n: int = 64, seed: int = 0) -> Batch:
-    g = torch.Generator().manual_seed(seed)
-    return Batch(
-        obs=torch.randn(n, OBS, generator=g),
-        action=(torch.rand(n, ACT, generator=g) * 2 - 1) * BOUND,
-        reward=-torch.rand(n, generator=g),
-        next_obs=torch.randn(n, OBS, generator=g),
-        terminated=(torch.rand(n, generator=g) < 0.3).float(),
-    )
-
-
-def params(module: nn.Module) -> list[Tensor]:
-    return [p.detach().clone() for p in module.parameters()]
+    return ddpg_small_cfg(SACConfig, **kw)
 
 
 def test_update_reports_losses_and_entropy_coefficient_detached() -> None:
@@ -207,21 +186,5 @@ def test_sac_beats_a_random_policy_on_a_reach_the_target_bandit() -> None:
                     critic_joint_hidden=[64], ent_coef_init=0.01, batch_size=100,
                     learning_starts=100, buffer_size=10_000)
     agent = SAC(3, 3, BOUND, cfg, seed=0)
-    buf = ReplayBuffer(cfg.buffer_size, 3, 3, seed=0)
-    g = torch.Generator().manual_seed(1000)
-
-    def targets(n: int) -> Tensor:
-        return (torch.rand(n, 3, generator=g) * 2 - 1) * 0.8 * BOUND
-
-    step, n = 0, 16
-    for _ in range(300):
-        t = targets(n)
-        a = agent.act(20 * t, step)
-        buf.add(20 * t, a, -(t - a).norm(dim=-1), 20 * t, torch.ones(n, dtype=torch.bool))
-        step += n
-        if step >= cfg.learning_starts:
-            agent.update(buf.sample(cfg.batch_size), step)
-    test = targets(2000)
-    trained = (test - agent.act(20 * test, step, explore=False)).norm(dim=-1).mean()
-    random = (test - (torch.rand(2000, 3, generator=g) * 2 - 1) * BOUND).norm(dim=-1).mean()
+    trained, random = reach_bandit(agent, cfg)
     assert trained < 0.5 * random

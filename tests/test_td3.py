@@ -8,6 +8,8 @@ from typing import Any
 
 import pytest
 import torch
+from test_ddpg import ACT, BOUND, OBS, params, random_batch
+from test_ddpg import small_cfg as ddpg_small_cfg
 from torch import Tensor, nn
 
 from egac.algos import DDPG, TD3, DDPGConfig, TD3Config
@@ -15,30 +17,11 @@ from egac.algos.td3 import compute_loss_q, compute_q_target
 from egac.buffer import Batch
 from egac.nets import TwinCritic
 
-OBS, ACT, BOUND = 9, 3, 0.05
-
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def small_cfg(**kw: Any) -> TD3Config:
-    base: dict[str, Any] = dict(actor_hidden=[32, 32], critic_state_hidden=[32],
-                                critic_action_hidden=[32], critic_joint_hidden=[32],
-                                batch_size=32, learning_starts=32, buffer_size=1000,
-                                compile=False)
-    return TD3Config(**{**base, **kw})
-
-
-def random_batch(n: int = 64, seed: int = 0) -> Batch:
-    g = torch.Generator().manual_seed(seed)
-    return Batch(obs=torch.randn(n, OBS, generator=g),
-                 action=(torch.rand(n, ACT, generator=g) * 2 - 1) * BOUND,
-                 reward=-torch.rand(n, generator=g),
-                 next_obs=torch.randn(n, OBS, generator=g),
-                 terminated=(torch.rand(n, generator=g) < 0.3).float())
-
-
-def params(module: nn.Module) -> list[Tensor]:
-    return [p.detach().clone() for p in module.parameters()]
+    return ddpg_small_cfg(TD3Config, **kw)
 
 
 def moved(before: list[Tensor], module: nn.Module) -> bool:
