@@ -337,18 +337,20 @@ def _resumed(cfgs: list, dirs: list[Path]) -> list:
     return [dataclasses.replace(c, resume=str(d)) for c, d in zip(cfgs, dirs, strict=True)]
 
 
-def test_a_population_resumed_after_a_checkpoint_ends_as_the_uninterrupted_one(
-        tmp_path: Path) -> None:
-    cfgs = [compose_config(["+algo=egac", *TINY, *CKPT, *m])
-            for m in (["seed=1"], ["seed=2", "algo.learning_starts=150"])]
-    dirs = [tmp_path / "m0", tmp_path / "m1"]
+def assert_resumed_population_ends_as_uninterrupted(
+        algo: str, members: list[list[str]], tmp_path: Path) -> tuple[list, list[Path], list]:
+    """Train ``members`` with checkpoints, "kill" them after step 200's, resume: the same
+    episodes, scalars and final learner state, bit for bit. Returns the configs, run dirs
+    and the resumed run's results."""
+    cfgs = [compose_config([f"+algo={algo}", *TINY, *CKPT, *m]) for m in members]
+    dirs = [tmp_path / f"m{k}" for k in range(len(cfgs))]
     train_population(cfgs, dirs)
     for d in dirs:  # the uninterrupted run, kept; then "killed" after step 200's checkpoint
         shutil.copytree(d, tmp_path / f"whole_{d.name}")
         (d / "checkpoints" / "step_000000300.pt").unlink()
         (d / "final_eval.csv").unlink()
     trainer = PopulationTrainer(_resumed(cfgs, dirs), dirs)
-    assert trainer.global_step == 200 and trainer.updates[1] < trainer.updates[0]
+    assert trainer.global_step == 200
     results = trainer.train()
     for d, result in zip(dirs, results, strict=True):
         whole = tmp_path / f"whole_{d.name}"
@@ -361,6 +363,14 @@ def test_a_population_resumed_after_a_checkpoint_ends_as_the_uninterrupted_one(
         for tag in (t for t in want if not t.startswith("time/")):
             assert got[tag] == want[tag], tag
         assert result.global_step == 300
+    return cfgs, dirs, results
+
+
+def test_a_population_resumed_after_a_checkpoint_ends_as_the_uninterrupted_one(
+        tmp_path: Path) -> None:
+    cfgs, dirs, results = assert_resumed_population_ends_as_uninterrupted(
+        "egac", [["seed=1"], ["seed=2", "algo.learning_starts=150"]], tmp_path)
+    assert results[1].updates < results[0].updates  # each member's own count resumed
     # Run again, every member is done: their results, nothing trained or written.
     before = [_episodes(d) for d in dirs]
     again = train_population(_resumed(cfgs, dirs), dirs)

@@ -4,20 +4,16 @@ solo SAC. Tiny networks, uncompiled updates, short runs (helpers of test_populat
 from __future__ import annotations
 
 import dataclasses
-import shutil
 from pathlib import Path
 
-import pandas as pd
 import pytest
 import torch
 from test_population import (
     TINY,
     _assert_same_run,
     _batch,
-    _episodes,
-    _resumed,
-    _scalars,
     _solo,
+    assert_resumed_population_ends_as_uninterrupted,
 )
 from torch import Tensor
 
@@ -192,33 +188,6 @@ def test_a_sac_member_checkpoint_loads_as_a_solo_sac(sac_population) -> None:
                                policy.learner.act(obs, 10**6, explore=False))
     # The member's own temperature, not the initial one.
     assert ckpt["state"]["learner"]["log_ent_coef"] != torch.tensor(0.1).log()
-
-
-def assert_resumed_population_ends_as_uninterrupted(algo: str, members: list[list[str]],
-                                                    tmp_path: Path) -> None:
-    """Train ``members`` with checkpoints, "kill" them after step 200's, resume: the same
-    episodes, scalars and final learner state, bit for bit."""
-    cfgs = [compose_config([f"+algo={algo}", *TINY, "train.checkpoint_interval=100", *m])
-            for m in members]
-    dirs = [tmp_path / f"m{k}" for k in range(len(cfgs))]
-    train_population(cfgs, dirs)
-    for d in dirs:
-        shutil.copytree(d, tmp_path / f"whole_{d.name}")
-        (d / "checkpoints" / "step_000000300.pt").unlink()
-        (d / "final_eval.csv").unlink()
-    trainer = PopulationTrainer(_resumed(cfgs, dirs), dirs)
-    assert trainer.global_step == 200
-    trainer.train()
-    for d in dirs:
-        whole = tmp_path / f"whole_{d.name}"
-        pd.testing.assert_frame_equal(_episodes(d).drop(columns="wall_time"),
-                                      _episodes(whole).drop(columns="wall_time"),
-                                      check_exact=True)
-        _assert_same_run(d, whole, param_atol=0.0)
-        got, want = _scalars(d), _scalars(whole)
-        assert got.keys() == want.keys()
-        for tag in (t for t in want if not t.startswith("time/")):
-            assert got[tag] == want[tag], tag
 
 
 def test_a_resumed_sac_population_ends_as_the_uninterrupted_one(tmp_path: Path) -> None:

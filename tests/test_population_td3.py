@@ -8,8 +8,13 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_population import TINY, _assert_same_run, _batch, _solo
-from test_population_sac import assert_resumed_population_ends_as_uninterrupted
+from test_population import (
+    TINY,
+    _assert_same_run,
+    _batch,
+    _solo,
+    assert_resumed_population_ends_as_uninterrupted,
+)
 from torch import Tensor
 
 from egac.algos.td3 import TD3
