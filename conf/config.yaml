@@ -11,12 +11,15 @@
 # `target=drift` means drift whatever `TargetConfig.kind` defaults to.
 #
 # `algo` is on purpose not in this defaults list: choose it with +algo=<name>
-# (ddpg, sac, egac); a run without one stops with the list of choices.
+# (ddpg, td3, sac, egac); a run without one stops with the list of choices.
 defaults:
   - config_schema
   - env: default
   - target: drift
   - disturbance: none
+  # guide=<name> (none, arc, residual, jsrl, demos) writes algo.guide; null: the learner's
+  # own (none, or arc for +algo=egac). It must come before the appended +algo (egac/config.py).
+  - guide: null
   - override hydra/help: egac
   - _self_
 

@@ -12,8 +12,16 @@ Learners are registered once, in :data:`ALGOS`. Adding one (Eg-ac:
 a learner class built as ``Learner(obs_dim, act_dim, action_bound, cfg, device, seed)``,
 an entry in :data:`ALGOS`, and a file ``conf/algo/<name>.yaml`` whose defaults list starts
 with ``/_schema_algo_<name>@_here_`` and which sets ``name: <name>``. The schema node is
-the config class plus a ``name`` field; it is stored outside the ``algo`` group, so
-``--help`` and the missing-``+algo`` message list only the YAML choices.
+the config class plus a ``name`` field and the guide's keys (:class:`GuideConfig`: ``guide``,
+``encourager``, ``arc``, ``hrlp``, ``residual``, ``jsrl``, ``demos``, those the class lacks);
+it is stored outside the ``algo`` group, so ``--help`` and the missing-``+algo`` message
+list only the YAML choices.
+
+Guides: ``guide=<name>`` (``conf/guide/<name>.yaml``, ``# @package algo``) sets
+``algo.guide``. It sits in the primary defaults list as ``guide: null``, so it merges
+before the ``+algo`` choice appended after it; the schema's ``guide`` is ``???`` so the
+learner's schema does not overwrite the choice, and :func:`validate` fills in the
+learner's own guide (:attr:`AlgoSpec.guide`) where none was chosen.
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
+import typing
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
@@ -28,11 +37,13 @@ from typing import Any
 import torch
 from hydra.core.config_store import ConfigStore
 from hydra.errors import MissingConfigException, OverrideParseException
-from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
+from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf, read_write
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException
 
+from egac.algos.base import Learner
 from egac.algos.ddpg import DDPG, DDPGConfig
 from egac.algos.egac import EgAC, EgACConfig
+from egac.algos.guided import GuideConfig, Guided, check_guide, guide_config_of
 from egac.algos.sac import SAC, SACConfig
 from egac.algos.td3 import TD3, TD3Config
 from egac.checks import ConfigError, check, check_finite
@@ -47,15 +58,30 @@ class AlgoSpec:
     """Dataclass under ``conf/algo/<name>.yaml``, with ``validate(prefix)``."""
     learner: type
     """Built as ``learner(obs_dim, act_dim, action_bound, cfg, device, seed)``."""
+    guide: str = "none"
+    """The guide the learner itself runs (``arc`` for Eg-ac): ``guide=`` may only repeat
+    it. With another guide, :func:`make_learner` wraps the learner in :class:`Guided`."""
 
 
 ALGOS: dict[str, AlgoSpec] = {
     "ddpg": AlgoSpec(DDPGConfig, DDPG),
     "sac": AlgoSpec(SACConfig, SAC),
-    "egac": AlgoSpec(EgACConfig, EgAC),
+    "egac": AlgoSpec(EgACConfig, EgAC, guide="arc"),
     "td3": AlgoSpec(TD3Config, TD3),
 }
 """The learners ``+algo=<name>`` can choose; ``algo.name`` in the config is the key."""
+
+
+def make_learner(algo: Any, obs_dim: int, act_dim: int, action_bound: float,
+                 device: torch.device | str = "cpu", seed: int = 0) -> Learner:
+    """The learner of a validated ``algo`` config: ``ALGOS[algo.name].learner``, wrapped
+    in :class:`Guided` when ``algo.guide`` is another guide than its own."""
+    spec = ALGOS[algo.name]
+    guide = guide_config_of(algo)
+    if guide.guide in (spec.guide, "none"):
+        return spec.learner(obs_dim, act_dim, action_bound, algo, device, seed)
+    return Guided.build(spec.learner, obs_dim, act_dim, action_bound, algo, guide, device,
+                        seed)
 
 
 MAX_UPDATES_PER_STEP = 1000.0
@@ -132,13 +158,20 @@ class Config:
 
 
 def _algo_schema(name: str, cls: type) -> type:
-    """``cls`` plus a ``name`` field, the key into :data:`ALGOS`.
+    """``cls`` plus a ``name`` field, the key into :data:`ALGOS`, and the fields of
+    :class:`GuideConfig` it lacks, ``guide`` as ``???`` (module doc).
 
     The subclass is a module attribute, so configs typed with it pickle by reference (as
     the joblib and submitit launchers need).
     """
+    own = {f.name for f in dataclasses.fields(cls)}
+    types = typing.get_type_hints(GuideConfig)
+    guide_fields = [(f.name, types[f.name], field(default=MISSING) if f.name == "guide"
+                     else field(default_factory=f.default_factory))
+                    for f in dataclasses.fields(GuideConfig) if f.name not in own]
     schema = dataclasses.make_dataclass(
-        f"{cls.__name__}Schema", [("name", str, field(default=name))], bases=(cls,)
+        f"{cls.__name__}Schema", [("name", str, field(default=name)), *guide_fields],
+        bases=(cls,)
     )
     schema.__module__ = __name__
     globals()[schema.__name__] = schema
@@ -260,10 +293,13 @@ def validate(cfg: DictConfig | Config) -> Config:
             or OmegaConf.is_missing(cfg.algo, "name")):
         raise ConfigError(f"algo: {missing_algo_message()}")
     check_known_keys(cfg, Config)
+    name = cfg.algo.get("name")
+    if name in ALGOS and OmegaConf.is_missing(cfg.algo, "guide"):
+        with read_write(cfg.algo):
+            cfg.algo.guide = ALGOS[name].guide  # no guide= given: the learner's own
     missing = sorted(OmegaConf.missing_keys(cfg))
     if missing:
         raise ConfigError(f"{missing[0]}: missing mandatory value")
-    name = cfg.algo.get("name")
     if name not in ALGOS:
         raise ConfigError(f"algo.name: must be one of {', '.join(sorted(ALGOS))}, got {name!r}")
     obj: Config = OmegaConf.to_object(cfg)  # type: ignore[assignment]
@@ -271,9 +307,12 @@ def validate(cfg: DictConfig | Config) -> Config:
     if not isinstance(obj.algo, spec.config):
         raise ConfigError(f"algo.name: {name!r} needs a {spec.config.__name__} config, this one "
                           f"is a {type(obj.algo).__name__} (wrong algo YAML?)")
-    ara_only = getattr(spec.learner, "ARA_ONLY", None)
+    guide = guide_config_of(obj.algo).guide
+    ara_only, who = getattr(spec.learner, "ARA_ONLY", None), name
+    if ara_only is None and guide != "none":
+        ara_only, who = Guided.ARA_ONLY, f"{name} guide={guide}"
     check(ara_only is None or obj.env.kind == "ara", "env",
-          f"+algo={name} trains on the ARA only (env=default), not env.kind="
+          f"+algo={who} trains on the ARA only (env=default), not env.kind="
           f"{obj.env.kind!r}: {ara_only}")
     # NaN and inf first, whatever part they are in: a range check alone lets inf through.
     check_finite(obj)
@@ -283,6 +322,7 @@ def validate(cfg: DictConfig | Config) -> Config:
     obj.disturbance.validate("disturbance")
     obj.target.check_reach(obj.disturbance.max_displacement(), "target")
     obj.algo.validate("algo")
+    check_guide(obj.algo, name, spec.guide)
 
     check(0 <= obj.seed < 2**32, "seed", f"must be in [0, 2**32), got {obj.seed}")
     check(obj.threads >= 0, "threads", f"must be >= 0 (0: automatic), got {obj.threads}")
@@ -298,6 +338,17 @@ def validate(cfg: DictConfig | Config) -> Config:
     check(a.learning_starts < obj.train.total_steps, "algo.learning_starts",
           f"must be < train.total_steps ({obj.train.total_steps}) or nothing is learned, "
           f"got {a.learning_starts}")
+    if guide == "jsrl":
+        # More episodes than the window ending in one step would overwrite each other.
+        check(a.jsrl.window >= obj.env.num_envs, "algo.jsrl.window",
+              f"must be >= env.num_envs ({obj.env.num_envs}), got {a.jsrl.window}")
+    if guide == "demos":
+        check(a.demos.steps <= a.buffer_size, "algo.demos.steps",
+              f"must be <= algo.buffer_size ({a.buffer_size}) or demos are overwritten "
+              f"before learning starts, got {a.demos.steps}")
+        check(a.demos.steps < obj.train.total_steps, "algo.demos.steps",
+              f"must be < train.total_steps ({obj.train.total_steps}) or nothing is "
+              f"learned, got {a.demos.steps}")
     check_env_and_scenario(obj.env, obj.target, obj.disturbance)
     return obj
 

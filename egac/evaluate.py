@@ -73,6 +73,7 @@ from egac.config import (
     ALGOS,
     Config,
     check_known_keys,
+    make_learner,
     resolve_device,
     resolve_threads,
     validate,
@@ -276,8 +277,7 @@ def load_policy(path: str | Path, device: str | torch.device = "cpu",
                               "evaluation is its final_eval.csv)")
     check_compatible(ckpt, {"obs_dim": OBS_DIM, "act_dim": ACT_DIM})
     device = torch.device(device)
-    learner = ALGOS[cfg.algo.name].learner(OBS_DIM, ACT_DIM, cfg.env.action_bound, cfg.algo,
-                                           device, cfg.seed)
+    learner = make_learner(cfg.algo, OBS_DIM, ACT_DIM, cfg.env.action_bound, device, cfg.seed)
     try:
         learner.load_state_dict(ckpt["state"]["learner"])
     except (KeyError, ValueError, RuntimeError, TypeError) as e:

@@ -138,9 +138,23 @@ def random_policy(bound: float, seed: int = 0, act_dim: int = ACT_DIM) -> Policy
                         ).to(obs.device)
 
 
+class _Deterministic:
+    """``learner.act(obs, step, explore=False)``, told of episode ends (``reset``) where the
+    learner's evaluation keeps a memory (a residual guide's encourager)."""
+
+    def __init__(self, learner: Any, step: int) -> None:
+        self.learner, self.step = learner, step
+        self.reset = learner.eval_reset
+
+    def __call__(self, obs: Tensor) -> Tensor:
+        return self.learner.act(obs, self.step, explore=False)
+
+
 def deterministic_policy(learner: Any, step: int) -> Policy:
     """A learner's policy without exploration (``act(obs, step, explore=False)``: no noise,
-    and for Eg-ac no guide), at training step ``step``."""
+    and for Eg-ac no guide; a residual guide's policy is a^E + r), at training step ``step``."""
+    if hasattr(learner, "eval_reset"):
+        return _Deterministic(learner, step)
     return lambda obs: learner.act(obs, step, explore=False)
 
 

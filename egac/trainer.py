@@ -5,10 +5,11 @@ One iteration steps all ``env.num_envs`` environments once::
     action = learner.act(obs, global_step)          # random before algo.learning_starts
     out = env.step(action)                          # auto-resets done envs in the same step
     reward = learner.transform_reward(obs, out.final_obs, out.reward, out.terminated)  # if any
-    buffer.add(obs, action, reward, out.final_obs, out.terminated)
+    buffer.add(obs, learner.stored_action(action) if any else action, reward, out.final_obs,
+               out.terminated)
     learner.on_episode_end(out.terminated | out.truncated)
     global_step += num_envs
-    if buffer.size >= algo.learning_starts:        # the learner's warm-up is over
+    if buffer.size >= learner.learning_starts:     # the warm-up is over (else algo.learning_starts)
         updates_per_step · num_envs × learner.update(buffer.sample(batch), global_step)
 
 ``env`` is the batched ARA simulator or, with ``env.kind=gym``, a gymnasium env behind
@@ -73,7 +74,8 @@ from egac.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from egac.config import ALGOS, Config, resolve_device, to_primitive
+from egac.config import Config, resolve_device, to_primitive
+from egac.config import make_learner as build_learner
 from egac.gym_vector import GymVectorEnv
 from egac.logger import Logger, flatten_hparams
 from egac.rollout import EVAL_SEED, compare_with_baselines
@@ -247,8 +249,9 @@ def make_env(cfg: Config, device: torch.device) -> Env:
 
 
 def make_learner(cfg: Config, env: Env, device: torch.device) -> Learner:
-    learner_cls = ALGOS[cfg.algo.name].learner
-    return learner_cls(env.obs_dim, env.act_dim, env.action_bound, cfg.algo, device, cfg.seed)
+    """The run's learner, with its guide (``algo.guide``) where it has one."""
+    return build_learner(cfg.algo, env.obs_dim, env.act_dim, env.action_bound, device,
+                         cfg.seed)
 
 
 def make_buffer(cfg: Config, env: Env, device: torch.device) -> ReplayBuffer:
@@ -580,11 +583,16 @@ class Trainer:
         tc, env, buffer, learner = self.cfg.train, self.env, self.buffer, self.learner
         total, n = tc.total_steps, env.num_envs
         log_every, ckpt_every = tc.log_interval, tc.checkpoint_interval
-        learning_starts, batch_size = self.cfg.algo.learning_starts, self.cfg.algo.batch_size
+        # A guide may hold updates back further (the demos guide, egac/algos/guided.py).
+        learning_starts = getattr(learner, "learning_starts", self.cfg.algo.learning_starts)
+        batch_size = self.cfg.algo.batch_size
         updates_per_iter = tc.updates_per_step * n
         # Optional learner hook: reward shaping before storage (Eg-ac's HRLP). Episode
         # returns in the logs stay the env's own Eq. 35 returns, comparable across learners.
         transform_reward = getattr(learner, "transform_reward", None)
+        # Optional learner hook: what the buffer stores for the executed action (a residual
+        # guide stores the residual it chose, egac/algos/guided.py).
+        stored_action = getattr(learner, "stored_action", None)
         callbacks = self.callbacks
         # The first update of a process compiles (algo.compile): tens of seconds in which
         # the bar would otherwise look frozen.
@@ -605,6 +613,8 @@ class Trainer:
                 reward = out.reward
                 if transform_reward is not None:
                     reward = transform_reward(obs, out.final_obs, reward, out.terminated)
+                if stored_action is not None:
+                    action = stored_action(action)
                 # The true next state, not the auto-reset one; truncation still bootstraps.
                 buffer.add(obs, action, reward, out.final_obs, out.terminated)
                 done = out.terminated | out.truncated

@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 import egac.config as config_mod
+from egac.algos.guided import GuideConfig
 from egac.compose import compose, compose_config
 from egac.config import (
     ALGOS,
@@ -63,6 +64,11 @@ def test_composed_defaults_are_the_dataclass_defaults(name: str) -> None:
     composed = OmegaConf.to_container(make(algo=name))
     expected = OmegaConf.to_container(OmegaConf.structured(Config(algo=ALGOS[name].config())))
     expected["algo"]["name"] = name  # type: ignore[index]
+    # The guide's keys the learner's config lacks (egac/config.py `_algo_schema`), with
+    # `guide: ???` until validate fills in the learner's own guide.
+    guide = OmegaConf.to_container(OmegaConf.structured(GuideConfig(guide="???")))
+    for key, value in guide.items():  # type: ignore[union-attr]
+        expected["algo"].setdefault(key, value)  # type: ignore[index, union-attr]
     assert composed == expected
 
 
@@ -86,6 +92,7 @@ ON_PURPOSE = {
     "env": {"kind"},  # ara or gym, whatever EnvConfig's default is
     "target": {"kind"},  # the kind the option names, whatever TargetConfig's default is
     "disturbance": {"kind"},
+    "guide": {"guide"},  # algo.guide (`# @package algo`): the guide the option names
     "evaluate.yaml": {"target.kind", "disturbance.kind"},  # follow experiment_kind
 }
 """The values a YAML file under conf/ may set; every other value is a dataclass default.

@@ -26,6 +26,7 @@ from torch.func import functional_call, grad_and_value, vjp
 
 from egac.algos.base import OffPolicyConfig, OffPolicyLearner
 from egac.algos.functional import Adam, adam_step, detached
+from egac.algos.td3 import ActionTransform
 from egac.buffer import Batch
 from egac.checks import check
 from egac.nets import SquashedGaussianActor, TwinCritic
@@ -111,6 +112,11 @@ class SAC(OffPolicyLearner):
     Args: as :class:`~egac.algos.base.OffPolicyLearner`; ``seed`` also seeds the draws of
     the policy's samples, both when acting and in updates (reparameterisation noise).
 
+        action_transform: maps the policy's sample a inside the actor loss, which then
+            scores min_k Q_k(s, transform(s, a)) (a guide's blend, egac/algos/guided.py);
+            the entropy term keeps log π(a|s) of the sample itself. Identity when ``None``
+            or when its ``inputs`` are ``None``; a public attribute, as TD3's.
+
     Modes (see :mod:`egac.nets`): π acts through its eval ``act`` chain; the target critics
     stay in eval mode; π and the critics are in train mode during :meth:`update` (π also
     draws the target's a' there, since SAC has no target policy). With the default
@@ -122,7 +128,7 @@ class SAC(OffPolicyLearner):
 
     def __init__(self, obs_dim: int, act_dim: int, action_bound: float,
                  cfg: SACConfig | None = None, device: torch.device | str = "cpu",
-                 seed: int = 0) -> None:
+                 seed: int = 0, action_transform: ActionTransform | None = None) -> None:
         cfg = cfg if cfg is not None else SACConfig()
         cfg.validate()  # before α is read from it (the base validates again, cheaply)
         self.auto_ent_coef = cfg.ent_coef == "auto"
@@ -134,6 +140,7 @@ class SAC(OffPolicyLearner):
                                else float(cfg.target_entropy))
         # log π of the scaled action + d·log b = log π in the normalised space (module doc).
         self._log_scale = act_dim * math.log(self.action_bound)
+        self.action_transform = action_transform
 
     def build_networks(self) -> dict[str, nn.Module]:
         cfg = self.cfg
@@ -165,17 +172,22 @@ class SAC(OffPolicyLearner):
         shape = batch.action.shape
         eps_pi = torch.randn(shape, generator=self.generator, device=self.device)
         eps_next = torch.randn(shape, generator=self.generator, device=self.device)
+        tin = None
+        if self.action_transform is not None:
+            tin = self.action_transform.inputs(batch, global_step)
         return (batch.obs, batch.action, batch.reward, batch.next_obs, batch.terminated,
-                eps_pi, eps_next)
+                eps_pi, eps_next, *(tin or ()))
 
     def _update(self, obs: Tensor, action: Tensor, reward: Tensor, next_obs: Tensor,
-                terminated: Tensor, eps_pi: Tensor, eps_next: Tensor) -> dict[str, Tensor]:
+                terminated: Tensor, eps_pi: Tensor, eps_next: Tensor,
+                *tin: Tensor) -> dict[str, Tensor]:
         """One α, critic, actor and Polyak step, a pure function of tensors
         (egac/algos/functional.py), in Stable-Baselines3's order.
 
         π(s) is evaluated once, before the critic step: its vector-Jacobian product
         carries the actor loss's gradient back after the critic step. Every network call
-        goes through :meth:`mixed` (``algo.precision``).
+        goes through :meth:`mixed` (``algo.precision``). ``tin``: the action transform's
+        inputs, when it is on.
         """
         actor_state = self.actor_opt.tensors()
         batch = Batch(obs, action, reward, next_obs, terminated)
@@ -207,7 +219,11 @@ class SAC(OffPolicyLearner):
         value_q = self.gradient_step("critic", lambda q: compute_loss_q(q, batch, q_target))
         critic = self.as_function("critic")  # as it is after its step
 
+        transform = self.action_transform if tin else None
+
         def loss_pi(a: Tensor, lp: Tensor) -> Tensor:
+            if transform is not None:
+                a = transform(obs, a, *tin)  # the guide's blend; log π stays the sample's
             return compute_loss_pi(critic, obs, a, lp + self._log_scale, ent_coef)
 
         (g_action, g_log_prob), value_pi = grad_and_value(loss_pi, argnums=(0, 1))(

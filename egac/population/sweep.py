@@ -42,7 +42,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 from egac.checkpoint import CheckpointError, checkpoints_newest_first
 from egac.checks import ConfigError
-from egac.config import Config, resolve_threads, to_primitive, validate
+from egac.config import ALGOS, Config, resolve_threads, to_primitive, validate
 from egac.population.learner import POPULATION_ALGOS
 from egac.population.trainer import MEMBER_KEYS, train_population
 from egac.sim.obs import OBS_DIM
@@ -105,6 +105,11 @@ def why_solo(cfg: Config) -> str | None:
     if cfg.algo.name not in POPULATION_ALGOS:
         return (f"algo {cfg.algo.name!r}: populations train "
                 f"{', '.join(POPULATION_ALGOS)} so far")
+    guide = getattr(cfg.algo, "guide", "none")
+    if guide != ALGOS[cfg.algo.name].guide:
+        return (f"guide={guide}: populations train the learners' own guides so far (none, "
+                "or arc as +algo=egac; +algo=ddpg guide=arc is +algo=egac), not a guide "
+                "composed with a learner")
     if cfg.env.kind != "ara":
         return (f"env.kind={cfg.env.kind}: populations step the ARA's batched simulator, "
                 "not gymnasium envs")
