@@ -254,12 +254,20 @@ OUT_OF_RANGE: dict[str, tuple[st.SearchStrategy[Any], tuple[str, ...]]] = {
     "algo.hrlp.progress_gain": (_neg(), ()),
     "algo.hrlp.regress_gain": (_neg(), ()),
     "algo.hrlp.potential_scale": (_neg(), ()),
+    # The guides' (egac/algos/guided.py): on a run without that guide the refusal is
+    # "a key of guide=<name>", which names the key all the same.
+    "algo.guide": (_WORD, ()),
+    "algo.jsrl.h0": (_ints_below(0), ()),
+    "algo.jsrl.stages": (_ints_below(1), ()),
+    "algo.jsrl.window": (_ints_below(1), ()),
+    "algo.jsrl.tolerance": (_neg(), ()),
+    "algo.demos.steps": (_ints_below(0), ()),
 }
 """Out-of-range values of every key that has a range; :data:`NO_RANGE` lists the others."""
 
 NO_RANGE = {"resume", "train.save_buffer", "train.progress_bar", "env.terminate_on_success",
             "env.compile", "algo.compile", "algo.cuda_graphs", "algo.name",
-            "algo.target_entropy", "env.id"}
+            "algo.target_entropy", "env.id", "algo.residual.random_warmup"}
 """Keys with no out-of-range value (flags, paths, any real number; ``env.id``, a gymnasium
 id read only with ``env=gym``); still fuzzed for non-finite and wrong-type values."""
 

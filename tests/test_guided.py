@@ -341,8 +341,9 @@ def test_a_multirun_sweeps_learners_and_guides(tmp_path: Path) -> None:
                 "train.final_eval_episodes=0", "hydra.sweep.dir=sweep2")
     assert proc.returncode == 0, proc.stderr[-3000:]
     dirs = sorted(p.name for p in (tmp_path / "sweep2").iterdir() if (p / ".hydra").is_dir())
-    assert dirs == ["+algo=ddpg,guide=arc", "+algo=ddpg,guide=none", "+algo=sac,guide=arc",
-                    "+algo=sac,guide=none"]
+    rest = "train.final_eval_episodes=0"
+    assert dirs == [f"+algo={a},+experiment=smoke,guide={g},{rest}"
+                    for a in ("ddpg", "sac") for g in ("arc", "none")]
     for d in dirs:
         assert (tmp_path / "sweep2" / d / "episodes.csv").exists(), d
 
