@@ -75,6 +75,16 @@ def test_egac_population_is_bit_for_bit_the_recorded_one() -> None:
     _same(rec.record_population(), REF["population"], "population")
 
 
+def test_a_ddpg_guide_arc_population_is_the_egac_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The recorded Eg-ac population, with every member composed as +algo=ddpg guide=arc.
+    def as_ddpg(overrides: list[str]) -> Any:
+        return compose_config(["+algo=ddpg", "guide=arc",
+                               *(o for o in overrides if o != "+algo=egac")])
+
+    monkeypatch.setattr(rec, "compose_config", as_ddpg)
+    _same(rec.record_population(), REF["population"], "population")
+
+
 def test_egac_updates_and_acts_are_bit_for_bit_the_recorded_ones() -> None:
     mod = rec._record_module()
     _same(mod.record_updates("egac"), REF["updates"], "updates")
@@ -314,7 +324,10 @@ def test_a_composed_guide_runs_solo_in_a_population_sweep_saying_why() -> None:
     for algo in LEARNERS:
         for guide in GUIDES:
             reason = why_solo(compose_config([f"+algo={algo}", f"guide={guide}"]))
-            assert reason is not None and reason.startswith(f"guide={guide}: populations")
+            if (algo, guide) == ("ddpg", "arc"):
+                assert reason is None  # Eg-ac's population
+            else:
+                assert reason is not None and reason.startswith(f"guide={guide}: populations")
     assert why_solo(compose_config(["+algo=egac"])) is None
     assert why_solo(compose_config(["+algo=sac", "guide=none"])) is None
 

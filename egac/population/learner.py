@@ -1,7 +1,8 @@
 """K DDPG or Eg-ac members whose updates run as one batched computation.
 
 Each member is built exactly as the solo learner builds it (its class from
-:data:`egac.config.ALGOS`, so ``seeded_init(seed)``, its generators, its Eg-ac guide), and
+:func:`egac.config.make_learner`, so ``seeded_init(seed)``, its generators, its Eg-ac guide;
+``+algo=ddpg guide=arc`` is the same learner as ``+algo=egac``), and
 then its parameters, target copies and Adam moments are *moved into* tensors stacked along
 a leading member axis: the member's own tensors become views of row k. The member objects
 stay whole and current, so
@@ -55,13 +56,13 @@ from torch.func import functional_call, grad_and_value, vmap
 from torch.utils._pytree import tree_map
 
 from egac.algos.ddpg import DDPG
-from egac.algos.egac import EgAC
 from egac.algos.functional import Step, in_precision
 from egac.algos.guide import joint_blend
+from egac.algos.guided import ArcGuide, Guided
 from egac.algos.td3 import compute_loss_pi, compute_loss_q, compute_q_target
 from egac.buffer import Batch
 from egac.checks import ConfigError
-from egac.config import ALGOS, Config
+from egac.config import Config, make_learner
 from egac.sim.obs import arm_position
 
 POPULATION_ALGOS = ("ddpg", "egac", "sac", "td3")
@@ -141,9 +142,16 @@ class PopulationLearner:
         self.impl = impl
         self.device = device
         self.act_dim = act_dim
-        self.members = [ALGOS[name].learner(obs_dim, act_dim, action_bound, c.algo, device,
-                                            c.seed) for c in cfgs]
-        self.ddpgs: list[DDPG] = [m.ddpg if isinstance(m, EgAC) else m for m in self.members]
+        self.members = [make_learner(c.algo, obs_dim, act_dim, action_bound, device, c.seed)
+                        for c in cfgs]
+        for m in self.members:
+            # Eg-ac, or DDPG with guide=arc (the same learner): the arc guide is batched
+            # below; the other guides train solo (egac/population/sweep.py why_solo).
+            if isinstance(m, Guided) and not isinstance(m.guide, ArcGuide):
+                raise ConfigError(f"algo.guide: populations batch the arc guide only, got "
+                                  f"guide={m.guide.NAME}")
+        self.ddpgs: list[DDPG] = [m.base if isinstance(m, Guided) else m  # type: ignore[misc]
+                                  for m in self.members]
         first = self.ddpgs[0]
         self.param_names = first.param_names
         self.nets = {"actor": first.actor, "critic": first.critic}
@@ -170,8 +178,7 @@ class PopulationLearner:
         f32 = dict(dtype=torch.float32, device=device)
         self.gamma = torch.tensor([c.algo.gamma for c in cfgs], **f32)
         self.tau = torch.tensor([c.algo.tau for c in cfgs], **f32)
-        self.guides = [m.ddpg.action_transform if isinstance(m, EgAC) else None
-                       for m in self.members]
+        self.guides = [d.action_transform for d in self.ddpgs]
         self._blend = self.guides[0]
         if impl == "bmm":
             self.stacked = {n: stacked_module(m, k) for n, m in self.nets.items()}
@@ -271,7 +278,7 @@ class PopulationLearner:
     def _guided(self, obs: Tensor, a_mu: Tensor, global_step: int,
                 acting: Sequence[bool]) -> Tensor:
         """Eg-ac's executed action A = a^μ ⊕ a^E (Eq. 4) of every acting member, as
-        :meth:`egac.algos.egac.EgAC.act` makes it, and its ``guide/*`` sums."""
+        :meth:`egac.algos.guided.ArcGuide.act` makes it, and its ``guide/*`` sums."""
         k, n = self.k, obs.shape[1]
         a_e, eta, on = [], [], []
         zero_eta = obs.new_zeros(n, 5)
@@ -281,10 +288,11 @@ class PopulationLearner:
                 eta.append(zero_eta)
                 on.append(False)
                 continue
-            a_e.append(m.encourager(obs[i]))  # keeps e(k) for ė at the next step
-            cap = m.arc.cap_at(global_step)
+            guide = m.guide
+            a_e.append(guide.encourager(obs[i]))  # keeps e(k) for ė at the next step
+            cap = guide.arc.cap_at(global_step)
             on.append(cap != 0.0)
-            eta.append(m.arc.sample(n, cap, obs.device, obs.dtype) if cap != 0.0
+            eta.append(guide.arc.sample(n, cap, obs.device, obs.dtype) if cap != 0.0
                        else zero_eta)
         if not any(on):
             return a_mu
@@ -292,7 +300,7 @@ class PopulationLearner:
         on_t = self._host_mask(on)
         a = torch.where(on_t, joint_blend(arm_position(obs), a_mu, a_e_t, eta_t,
                                           self.action_bound), a_mu)
-        # As EgAC._record: η's mean and the encourager's share of A, per member.
+        # As ArcGuide.act: η's mean and the encourager's share of A, per member.
         d = a_e_t - a_mu
         share = ((a - a_mu) * d).sum(-1) / (d * d).sum(-1).clamp_min(1e-12)
         on_f = on_t.view(k).to(obs.dtype)

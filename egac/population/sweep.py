@@ -106,10 +106,10 @@ def why_solo(cfg: Config) -> str | None:
         return (f"algo {cfg.algo.name!r}: populations train "
                 f"{', '.join(POPULATION_ALGOS)} so far")
     guide = getattr(cfg.algo, "guide", "none")
-    if guide != ALGOS[cfg.algo.name].guide:
-        return (f"guide={guide}: populations train the learners' own guides so far (none, "
-                "or arc as +algo=egac; +algo=ddpg guide=arc is +algo=egac), not a guide "
-                "composed with a learner")
+    if guide not in (ALGOS[cfg.algo.name].guide, "none") and (cfg.algo.name, guide) != (
+            "ddpg", "arc"):
+        return (f"guide={guide}: populations batch the arc guide on DDPG (+algo=egac or "
+                f"+algo=ddpg guide=arc) so far, not guide={guide} on {cfg.algo.name}")
     if cfg.env.kind != "ara":
         return (f"env.kind={cfg.env.kind}: populations step the ARA's batched simulator, "
                 "not gymnasium envs")
