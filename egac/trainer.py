@@ -5,11 +5,11 @@ One iteration steps all ``env.num_envs`` environments once::
     action = learner.act(obs, global_step)          # random before algo.learning_starts
     out = env.step(action)                          # auto-resets done envs in the same step
     reward = learner.transform_reward(obs, out.final_obs, out.reward, out.terminated)  # if any
-    buffer.add(obs, learner.stored_action(action) if any else action, reward, out.final_obs,
-               out.terminated)
+    stored = learner.stored_action(action)          # if any (a residual guide's r)
+    buffer.add(obs, stored, reward, out.final_obs, out.terminated)
     learner.on_episode_end(out.terminated | out.truncated)
     global_step += num_envs
-    if buffer.size >= learner.learning_starts:     # the warm-up is over (else algo.learning_starts)
+    if buffer.size >= learning_starts:   # the learner's (a guide's), else algo.learning_starts
         updates_per_step · num_envs × learner.update(buffer.sample(batch), global_step)
 
 ``env`` is the batched ARA simulator or, with ``env.kind=gym``, a gymnasium env behind

@@ -17,6 +17,7 @@ from typing import Any
 import pandas as pd
 import pytest
 import torch
+from conftest import load_benchmark
 
 from egac.algos.ddpg import DDPG
 from egac.algos.guide import Encourager, EncouragerConfig
@@ -379,3 +380,16 @@ def test_a_guided_run_resumed_from_a_checkpoint_ends_as_the_uninterrupted_one(
                                   resumed[cols].reset_index(drop=True))
     for k, v in full_state.items():
         assert torch.equal(resumed_state[k], v), k
+
+
+def test_the_study_runs_one_multirun_per_guide_with_its_own_settings() -> None:
+    study = load_benchmark("guided_rl")
+    cmds = study.main(["--smoke", "--dry-run", "--out", "/nonexistent"])["commands"]
+    assert [next(o for o in c if o.startswith("guide=")) for c in cmds] == [
+        f"guide={g}" for g in GUIDES_ALL]
+    demos = next(c for c in cmds if "guide=demos" in c)
+    assert "algo.demos.steps=120" in demos and "+algo=ddpg,td3,sac" in demos
+    assert not any("algo.demos" in o for c in cmds if "guide=demos" not in c for o in c)
+
+
+GUIDES_ALL = ("none", *GUIDES)

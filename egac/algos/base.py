@@ -12,6 +12,10 @@ dropout draws from); a learner owns its networks, optimisers and its own device-
         metrics = learner.update(buffer.sample(algo.batch_size), global_step)
 
 ``global_step`` is the trainer's count of environment transitions collected so far.
+Optional hooks a learner may add, which the trainer uses when present: ``transform_reward``
+(reward shaping before storage), ``stored_action`` (what the buffer stores for the executed
+action) and ``learning_starts`` (the buffer size from which updates run); a guided learner
+(egac/algos/guided.py) has all three.
 
 A learner file built on :class:`OffPolicyLearner` holds what is its own: its config
 dataclass (a subclass of :class:`OffPolicyConfig`), its networks
