@@ -393,3 +393,21 @@ def test_the_study_runs_one_multirun_per_guide_with_its_own_settings() -> None:
 
 
 GUIDES_ALL = ("none", *GUIDES)
+
+
+@pytest.mark.parametrize("algo", LEARNERS)
+def test_the_arc_actor_loss_goes_through_the_blend_on_every_learner(algo: str) -> None:
+    def learner(cap: float) -> Any:
+        cfg = compose_config([f"+algo={algo}", *rec.BASE, "guide=arc",
+                              f"algo.arc.eta_cap={cap}", "algo.arc.cutoff_step=100"])
+        return make_learner(cfg.algo, 9, 3, 0.05, "cpu", 0)
+
+    mod = rec._record_module()
+    on, off = learner(1.0), learner(0.0)
+    assert on.base.action_transform.inputs(mod.batch(0), 10) is not None
+    assert on.base.action_transform.inputs(mod.batch(0), 100) is None  # past the cutoff
+    got = [(on.update(mod.batch(i), 10), off.update(mod.batch(i), 10)) for i in range(2)]
+    # The first critic step comes before any actor step: the blend is not in it.
+    assert torch.equal(got[0][0]["critic_loss"], got[0][1]["critic_loss"])
+    # The actor loss (TD3's actor steps on the second update) scores the blended action.
+    assert not torch.equal(got[1][0]["actor_loss"], got[1][1]["actor_loss"])

@@ -151,6 +151,8 @@ def check_guide(cfg: Any, algo: str, builtin: str = "none", prefix: str = "algo"
     its default is an error naming the key and the guide that reads it.
     """
     g = guide_config_of(cfg)
+    if not hasattr(cfg, "guide"):  # a learner config built in Python, without guide keys
+        g.guide = builtin
     check(g.guide in GUIDES, f"{prefix}.guide",
           f"must be one of {', '.join(GUIDES)}, got {g.guide!r}")
     check(builtin == "none" or g.guide == builtin, "guide",
