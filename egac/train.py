@@ -58,8 +58,9 @@ def start(cfg: DictConfig, run_dir: str | Path, callbacks: Sequence[Callback] = 
     typed = validate(cfg)
     torch.set_num_threads(resolve_threads(typed.threads))
     trainer = Trainer(typed, run_dir, callbacks)
-    log.info("run dir %s | algo=%s device=%s threads=%d num_envs=%d", run_dir,
-             typed.algo.name, trainer.device, torch.get_num_threads(), typed.env.num_envs)
+    log.info("run dir %s | algo=%s guide=%s device=%s threads=%d num_envs=%d", run_dir,
+             typed.algo.name, getattr(typed.algo, "guide", "none"), trainer.device,
+             torch.get_num_threads(), typed.env.num_envs)
     return trainer
 
 
