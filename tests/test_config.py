@@ -436,3 +436,17 @@ def test_a_target_reachable_only_from_a_still_base_is_refused_under_base_sway() 
     with pytest.raises(ConfigError, match=r"^target\.radius_range: must satisfy 0\.080 < lo"):
         compose_config(["+algo=ddpg", "disturbance=base_sway", "target.radius_range=[0.12,0.33]"])
     compose_config(["+algo=ddpg", "target=spiral", "disturbance=base_sway"])  # Exp. 1 fits
+
+
+def test_every_config_folder_ships_in_the_wheel() -> None:
+    """pyproject.toml lists each folder of conf/ as a package with its yaml files: one left
+    out is missing from a wheel (and makes setuptools warn at install)."""
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    setup = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    folders = {"egac.conf" + "".join(f".{p}" for p in d.relative_to(root / "conf").parts)
+               for d in [root / "conf", *(root / "conf").rglob("*")]
+               if d.is_dir() and any(d.glob("*.yaml"))}
+    assert folders <= set(setup["packages"]), folders - set(setup["packages"])
+    assert folders <= set(setup["package-data"]), folders - set(setup["package-data"])
