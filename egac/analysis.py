@@ -36,6 +36,8 @@ statistical precipice"):
   (``censored_in_iqm``), i.e. when more than about a quarter of an algorithm's runs never
   reached the threshold. We keep censored runs rather than drop them: dropping them would
   hide the runs that learn worst and flatter the algorithm that fails most often.
+- :func:`steps_to_threshold_from`: the same counted from a per-run step on, over the
+  episodes that start there or later (the steps a guided learner needs acting alone).
 - :func:`iqm`: the interquartile mean, the mean of the middle 50% of the sorted runs. When
   the number of runs n is not a multiple of 4 the quartile boundaries cut through a run,
   and that run enters with the fraction of it inside the middle half (so every n gives
@@ -346,6 +348,41 @@ def steps_to_threshold(data: SweepData, threshold: float, metric: str = "return"
             "budget_steps": float(r.total_steps), "budget_wall_time": float(r.training_time_s),
         })
     return pd.DataFrame(rows)
+
+
+def steps_to_threshold_from(data: SweepData, threshold: float,
+                            start: Mapping[str, float], metric: str = "return",
+                            group_size: int = GROUP_SIZE) -> pd.DataFrame:
+    """Per run, the steps from ``start[run]`` until a group of ``group_size`` episodes that
+    all *started* at or after it first averages ``metric`` >= ``threshold``: e.g. the steps
+    a guided learner needs acting alone, ``start`` being where its guide stops acting.
+
+    An episode of ``length`` steps that ends at global step ``step`` started at
+    ``step - length · num_envs`` (global steps count transitions summed over envs), so an
+    episode that straddles ``start`` does not count. A run that does not reach the
+    threshold from there is censored at ``total_steps - start``; runs without a finite
+    start, or whose start is at or past their budget, are left out. Columns: those of
+    :func:`steps_to_threshold` (``steps`` and ``budget_steps`` counted from the start)
+    plus ``start``.
+    """
+    starts = {r: float(s) for r, s in start.items() if s is not None and math.isfinite(s)}
+    budget = data.runs.set_index("run")["total_steps"]
+    keep = [r for r in data.runs["run"] if r in starts and starts[r] < budget[r]]
+    ep = data.episodes[data.episodes["run"].isin(keep)]
+    n_envs = ep["run"].map(data.runs.set_index("run")["num_envs"].fillna(1))
+    first = ep["step"] - ep["length"] * n_envs
+    ep = ep[first >= ep["run"].map(starts)]
+    runs = data.runs[data.runs["run"].isin(keep)].reset_index(drop=True)
+    cols = [*RUN_KEYS, "start", "steps", "wall_time", "reached", "censored", "budget_steps",
+            "budget_wall_time"]
+    if runs.empty:
+        return pd.DataFrame(columns=cols)
+    out = steps_to_threshold(SweepData(data.root, runs, data.scalars.iloc[0:0], ep),
+                             threshold, metric, group_size)
+    out["start"] = out["run"].map(starts).astype(float)
+    out["steps"] -= out["start"]
+    out["budget_steps"] -= out["start"]
+    return out[cols]
 
 
 def _iqm_weights(n: int) -> np.ndarray:
