@@ -276,3 +276,45 @@ def test_analysis_and_plots_import_without_torch_or_pyplot() -> None:
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=120)
     assert proc.returncode == 0, proc.stderr
+
+
+# --------------------------------------------------------------- acting alone
+def _sweep_of(episodes: dict[str, list[tuple[int, int, float]]], num_envs: int = 1,
+              budget: int = 400) -> analysis.SweepData:
+    """Runs of (end step, length, return) episodes, without any files."""
+    runs = pd.DataFrame([{"run": r, "algo": "ddpg", "overrides": "", "seed": 0, "path": r,
+                          "total_steps": budget, "num_envs": num_envs,
+                          "training_time_s": 1.0} for r in episodes])
+    ep = pd.DataFrame([{"run": r, "algo": "ddpg", "overrides": "", "seed": 0, "step": s,
+                        "episode": i, "env": 0, "return": ret, "length": n, "success": 0,
+                        "wall_time": s / 100} for r, eps in episodes.items()
+                       for i, (s, n, ret) in enumerate(eps)])
+    return analysis.SweepData(Path("."), runs, pd.DataFrame(columns=["run", "step", "tag",
+                                                                     "value"]), ep)
+
+
+def test_steps_to_threshold_from_counts_only_episodes_starting_after_the_start() -> None:
+    good, bad = -1.0, -20.0
+    eps = [(s, 20, good if s <= 100 else bad) for s in range(20, 401, 20)]  # good early
+    late = [(s, 20, bad if s <= 200 else good) for s in range(20, 401, 20)]
+    data = _sweep_of({"early": eps, "late": late, "no_start": eps, "past_budget": eps})
+    out = analysis.steps_to_threshold_from(
+        data, -5.0, {"early": 100, "late": 110, "no_start": float("nan"),
+                     "past_budget": 400}, group_size=2).set_index("run")
+    # Threshold reached only before the start: censored at budget - start.
+    assert out.at["early", "censored"] and out.at["early", "steps"] == 300
+    assert out.at["early", "budget_steps"] == 300
+    # The episode ending at 120 started at 100 < 110: the groups from 140 on count; the
+    # first all-good pair ends at 240 (episodes ending 220 and 240): 130 steps after 110.
+    assert not out.at["late", "censored"] and out.at["late", "steps"] == 240 - 110
+    assert set(out.index) == {"early", "late"}  # no finite start, or none in the budget
+
+
+def test_steps_to_threshold_from_dates_episode_starts_in_global_steps() -> None:
+    # Two envs: an episode of 20 steps ending at global step 140 began at 100.
+    eps = [(140, 20, -1.0), (150, 20, -1.0), (160, 20, -1.0)]
+    data = _sweep_of({"r": eps}, num_envs=2)
+    out = analysis.steps_to_threshold_from(data, -5.0, {"r": 100}, group_size=2)
+    assert out["steps"].tolist() == [50.0]  # the group of the episodes ending 140 and 150
+    out = analysis.steps_to_threshold_from(data, -5.0, {"r": 101}, group_size=2)
+    assert out["steps"].tolist() == [160.0 - 101]  # the one from 100 is dropped
