@@ -384,7 +384,9 @@ def test_a_guided_run_resumed_from_a_checkpoint_ends_as_the_uninterrupted_one(
 
 def test_the_study_runs_one_multirun_per_guide_with_its_own_settings() -> None:
     study = load_benchmark("guided_rl")
-    cmds = study.main(["--smoke", "--dry-run", "--out", "/nonexistent"])["commands"]
+    every = ",".join(f"{a}+{g}" for g in GUIDES_ALL for a in LEARNERS)
+    cmds = study.main(["--smoke", "--dry-run", "--out", "/nonexistent", "--pairs", every]
+                      )["commands"]
     assert [next(o for o in c if o.startswith("guide=")) for c in cmds] == [
         f"guide={g}" for g in GUIDES_ALL]
     demos = next(c for c in cmds if "guide=demos" in c)
