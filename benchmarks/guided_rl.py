@@ -140,6 +140,16 @@ def run_dir(out: Path, algo: str, guide: str, seed: int) -> Path:
     return out / f"{algo}+{guide}" / f"seed_{seed}"
 
 
+def label_of(algo: str, guide: Any) -> tuple[str, str]:
+    """(label, guide) of a run from its recorded ``algo.name`` and ``algo.guide``:
+    ``+algo=egac`` runs pool with ``ddpg+arc`` (the same run bit for bit), whatever its
+    record says of the guide."""
+    if algo == "egac":
+        return "ddpg+arc", "arc"
+    guide = str(guide) if str(guide) in GUIDES else "none"
+    return f"{algo}+{guide}", guide
+
+
 def run_config(path: Path) -> dict[str, Any]:
     """The config egac recorded for a run (``.hydra/config.yaml``), {} when absent."""
     f = path / ".hydra" / "config.yaml"
@@ -317,20 +327,21 @@ def per_run(run_dirs: Sequence[Path], threshold: float,
     info: dict[str, dict[str, Any]] = {}
     for r in data.runs.itertuples(index=False):
         cfg = run_config(Path(r.path))
-        guide = str((cfg.get("algo") or {}).get("guide", "none"))
+        label, guide = label_of(r.algo, (cfg.get("algo") or {}).get("guide"))
         sc = data.scalars[data.scalars["run"] == r.run]
         stop, note = guide_stop(guide, cfg, sc)
         if math.isfinite(stop) and stop >= r.total_steps:
             stop, note = math.nan, "guide on at end: it acts for the whole budget"
         steps, eta = guide_budget(guide, stop if math.isfinite(stop) else float(r.total_steps),
                                   float(r.total_steps), sc)
-        info[r.run] = {"guide": guide, "stop": stop, "note": note, "guide_steps": steps,
-                       "eta": eta}
+        info[r.run] = {"label": label, "guide": guide, "stop": stop, "note": note,
+                       "guide_steps": steps, "eta": eta}
     alone = analysis.steps_to_threshold_from(
         data, threshold, {k: v["stop"] for k, v in info.items()}).set_index("run")
     rows = []
     for r in data.runs.itertuples(index=False):
-        i, label = info[r.run], f"{r.algo}+{info[r.run]['guide']}"
+        i = info[r.run]
+        label = i["label"]
         has_alone = r.run in alone.index
         row = {"label": label, "name": NAMES.get(label, label), "algo": r.algo,
                "guide": i["guide"], "seed": r.seed, "path": r.run,

@@ -151,3 +151,10 @@ def test_the_guide_budget_counts_the_steps_the_guide_acted_in(study) -> None:
     assert study.guide_budget("residual", math.nan, 600, _scalars([]))[0] == 600
     assert study.guide_budget("demos", 120, 600, _scalars(
         [(200, "guide/demo_transitions", 120.0)]))[0] == 120
+
+
+def test_egac_runs_pool_with_ddpg_plus_arc(study) -> None:
+    assert study.label_of("egac", "???") == ("ddpg+arc", "arc")
+    assert study.label_of("egac", None) == ("ddpg+arc", "arc")
+    assert study.label_of("sac", "arc") == ("sac+arc", "arc")
+    assert study.label_of("td3", None) == ("td3+none", "none")
