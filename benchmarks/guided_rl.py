@@ -3,12 +3,12 @@
 Trains ``--pairs`` (learner+guide; default the issue's set: DDPG, TD3, SAC, Eg-ac =
 ``ddpg+arc``, Eg-SAC = ``sac+arc``, Eg-TD3 = ``td3+arc``, and the residual, JSRL and demos
 guides on DDPG) for seeds ``--first-seed`` .. ``--first-seed + --seeds - 1`` at ``--steps``
-steps as real Hydra multiruns (one per guide and set of pending seeds: a guide's keys are
-refused on the others' runs), through the joblib launcher (``--launcher local``) or the
-population launcher; evaluates every final policy on Exp. 1 and Exp. 2
-(``python -m egac.evaluate``, as ``learning_efficiency.py`` does; ``--no-tracking`` skips
-it), and prints per learner+guide, as IQMs over seeds with 95% stratified-bootstrap
-intervals (:mod:`egac.analysis`):
+steps as real Hydra multiruns (guides with their own settings, as under ``--smoke``, in
+multiruns of their own: a guide's keys are refused on the others' runs), through the
+joblib launcher (``--launcher local``) or the population launcher; evaluates every final
+policy on Exp. 1 and Exp. 2 (``python -m egac.evaluate``, as ``learning_efficiency.py``
+does; ``--no-tracking`` skips it), and prints per learner+guide, as IQMs over seeds with
+95% stratified-bootstrap intervals (:mod:`egac.analysis`):
 
 - **steps to threshold** (the paper's measure, Fig. 7): env steps until a group of four
   training episodes first averages a return >= ``--threshold``; a run that never gets
@@ -50,7 +50,8 @@ A run counts as finished when it holds its final checkpoint; finished runs are n
 trained again, so rerunning a part continues it. ``--analyse-only ROOT [ROOT ...]`` trains
 nothing and analyses every finished run under the roots (the same learner+guide from
 several roots pooled; an unfinished run is skipped, saying so); it evaluates the tracking of
-checkpoints not yet evaluated unless ``--no-tracking``.
+checkpoints not yet evaluated unless ``--no-tracking``. Do not run two parts on one
+``--out`` at the same time.
 """
 
 from __future__ import annotations
@@ -192,26 +193,33 @@ def pending_seeds(args: argparse.Namespace, stamp: str) -> dict[tuple[str, str],
 
 def multiruns(args: argparse.Namespace, todo: Mapping[tuple[str, str], list[int]]
               ) -> list[list[str]]:
-    """The ``python -m egac.train -m`` command lines of the pending runs: one per guide and
-    set of pending seeds, each run in ``<out>/<learner>+<guide>/seed_<s>``."""
-    groups: dict[tuple[str, tuple[int, ...]], list[str]] = {}
+    """The ``python -m egac.train -m`` command lines of the pending runs, each run in
+    ``<out>/<learner>+<guide>/seed_<s>``: one per guide and set of pending seeds, except
+    that guides with the same learners and seeds share one where no guide-specific
+    override is given (not ``--smoke``), so the launcher keeps every core busy across
+    guides (``+algo=ddpg guide=residual,jsrl,demos``)."""
+    by_guide: dict[tuple[str, tuple[int, ...]], list[str]] = {}
     for (algo, guide), seeds in todo.items():
         if seeds:
-            groups.setdefault((guide, tuple(seeds)), []).append(algo)
+            by_guide.setdefault((guide, tuple(seeds)), []).append(algo)
+    groups: dict[tuple[tuple[str, ...], tuple[int, ...], str], list[str]] = {}
+    for (guide, seeds), algos in by_guide.items():
+        algos = sorted(algos, key=LEARNERS.index)
+        groups.setdefault((tuple(algos), seeds, guide if args.smoke else ""), []).append(guide)
     cmds = []
-    for (guide, seeds), algos in groups.items():
+    for (algos, seeds, _), guides in groups.items():
         cmd = [sys.executable, "-m", "egac.train", "-m", f"+algo={','.join(algos)}",
-               f"guide={guide}", f"seed={','.join(map(str, seeds))}",
+               f"guide={','.join(guides)}", f"seed={','.join(map(str, seeds))}",
                f"train.total_steps={args.steps}", "train.progress_bar=false",
                f"hydra.sweep.dir={le._quote(str(args.out))}",
                "hydra.sweep.subdir=${algo.name}+${algo.guide}/seed_${seed}"]
+        jobs = len(algos) * len(guides) * len(seeds)
         if args.launcher == "local":
-            cmd += ["hydra/launcher=local",
-                    f"hydra.launcher.n_jobs={min(args.n_jobs, len(algos) * len(seeds))}"]
+            cmd += ["hydra/launcher=local", f"hydra.launcher.n_jobs={min(args.n_jobs, jobs)}"]
         else:
             cmd += ["hydra/launcher=population", f"hydra.launcher.threads={args.n_jobs}"]
         if args.smoke:
-            cmd += [*SMOKE, *SMOKE_GUIDE.get(guide, [])]
+            cmd += [*SMOKE, *SMOKE_GUIDE.get(guides[0], [])]
         cmds.append(cmd + list(args.extra))
     return cmds
 

@@ -158,3 +158,12 @@ def test_egac_runs_pool_with_ddpg_plus_arc(study) -> None:
     assert study.label_of("egac", None) == ("ddpg+arc", "arc")
     assert study.label_of("sac", "arc") == ("sac+arc", "arc")
     assert study.label_of("td3", None) == ("td3+none", "none")
+
+
+def test_without_guide_settings_guides_share_a_multirun(study) -> None:
+    cmds = study.main(["--dry-run", "--out", "/nonexistent", "--seeds", "3",
+                       "--n-jobs", "2"])["commands"]
+    assert [[o for o in c if o.startswith(("+algo=", "guide=", "hydra.launcher.n_jobs"))]
+            for c in cmds] == [
+        ["+algo=ddpg,td3,sac", "guide=none,arc", "hydra.launcher.n_jobs=2"],
+        ["+algo=ddpg", "guide=residual,jsrl,demos", "hydra.launcher.n_jobs=2"]]
