@@ -524,8 +524,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--launcher", choices=("local", "population"), default="local")
     p.add_argument("--n-jobs", type=int, default=provenance.usable_cores())
     p.add_argument("--out", type=Path, default=None,
-                   help="the study's root (default runs/guided_rl; runs/guided_rl_smoke "
-                        "with --smoke)")
+                   help="the study's root (default <repo>/runs/guided_rl; "
+                        "<repo>/runs/guided_rl_smoke with --smoke)")
     p.add_argument("--analyse-only", type=Path, nargs="+", default=None, metavar="ROOT",
                    help="train nothing: analyse every finished run under these roots")
     p.add_argument("--no-tracking", action="store_true",
@@ -552,8 +552,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         args.eval_overrides = list(SMOKE_EVAL) if args.smoke else []
     if args.seeds < 1 or args.first_seed < 0:
         p.error("--seeds must be >= 1 and --first-seed >= 0")
-    args.out = (args.out or Path("runs") / ("guided_rl_smoke" if args.smoke
-                                            else "guided_rl")).resolve()
+    args.out = (args.out or provenance.ROOT / "runs" / ("guided_rl_smoke" if args.smoke
+                                                        else "guided_rl")).resolve()
     return args
 
 
