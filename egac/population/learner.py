@@ -99,6 +99,18 @@ def _as_function(module: nn.Module, params: dict[str, Tensor]) -> Callable[..., 
     return lambda *inputs: functional_call(module, params, inputs)
 
 
+def stack(per_member: list[list[Tensor]]) -> list[Tensor]:
+    """Stack member tensors ``i`` into ``(K, ...)`` and make each member's tensor a view of
+    its row, so the member objects see every update in place."""
+    stacked = []
+    for i in range(len(per_member[0])):
+        s = torch.stack([m[i].detach() for m in per_member]).contiguous()
+        for k, m in enumerate(per_member):
+            m[i].data = s[k]
+        stacked.append(s)
+    return stacked
+
+
 def keep(mask: Tensor | None, new: Tensor, old: Tensor) -> Tensor:
     """``new`` for active members, ``old`` for the others (mask ``(K,)``; None: all)."""
     if mask is None:
@@ -220,14 +232,14 @@ class PopulationLearner:
         self.exp_avg_sq: dict[str, list[Tensor]] = {}
         self.steps: dict[str, Tensor] = {}
         for net in ("actor", "critic"):
-            self.params[net] = self._stack([list(d.networks[net].parameters())
+            self.params[net] = stack([list(d.networks[net].parameters())
                                             for d in self.ddpgs])
-            self.targets[net] = self._stack([list(d.targets[net].parameters())
+            self.targets[net] = stack([list(d.targets[net].parameters())
                                              for d in self.ddpgs])
             opts = [getattr(d, f"{net}_opt") for d in self.ddpgs]
-            self.exp_avg[net] = self._stack([o.exp_avg for o in opts])
-            self.exp_avg_sq[net] = self._stack([o.exp_avg_sq for o in opts])
-            self.steps[net] = self._stack([[o.step] for o in opts])[0]
+            self.exp_avg[net] = stack([o.exp_avg for o in opts])
+            self.exp_avg_sq[net] = stack([o.exp_avg_sq for o in opts])
+            self.steps[net] = stack([[o.step] for o in opts])[0]
         self.betas = (first.actor_opt.beta1, first.actor_opt.beta2)
         self.eps = first.actor_opt.eps
         f64 = dict(dtype=torch.float64, device=device)
@@ -271,17 +283,6 @@ class PopulationLearner:
         self._eta_sum = torch.zeros(k, device=device)
         self._share_sum = torch.zeros(k, device=device)
         self._act_count = [0] * k
-
-    def _stack(self, per_member: list[list[Tensor]]) -> list[Tensor]:
-        """Stack member tensors ``i`` into ``(K, ...)`` and make each member's tensor a view
-        of its row, so the member objects see every update in place."""
-        stacked = []
-        for i in range(len(per_member[0])):
-            s = torch.stack([m[i].detach() for m in per_member]).contiguous()
-            for k, m in enumerate(per_member):
-                m[i].data = s[k]
-            stacked.append(s)
-        return stacked
 
     # ------------------------------------------------------------------------ acting
     @torch.no_grad()

@@ -38,22 +38,11 @@ from egac.population.learner import (
     MaskCache,
     masked_adam_,
     masked_soft_update_,
+    stack,
     stacked_module,
 )
 
 log = logging.getLogger(__name__)
-
-
-def stack(per_member: list[list[Tensor]]) -> list[Tensor]:
-    """Stack member tensors ``i`` into ``(K, ...)`` and make each member's tensor a view of
-    its row, so the member objects see every update in place (learner.py's ``_stack``)."""
-    stacked = []
-    for i in range(len(per_member[0])):
-        s = torch.stack([m[i].detach() for m in per_member]).contiguous()
-        for k, m in enumerate(per_member):
-            m[i].data = s[k]
-        stacked.append(s)
-    return stacked
 
 
 def scored(*q: Tensor) -> Callable[..., Any]:
