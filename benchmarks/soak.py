@@ -54,6 +54,7 @@ from typing import Any
 import torch
 from hydra.errors import CompactHydraException
 from hypothesis import HealthCheck, given, settings
+from hypothesis import seed as hypothesis_seed
 from hypothesis import strategies as st
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
@@ -358,7 +359,10 @@ def judge(key: str, message: str | None) -> str:
 def fuzz_in_process(examples: int, seed: int) -> list[dict[str, Any]]:
     cases: list[dict[str, Any]] = []
 
-    @settings(max_examples=examples, deadline=None, database=None, derandomize=False,
+    # Seeded by --seed: the same cases for the same seed (CI runs a fixed sample; a soak
+    # explores more with other seeds).
+    @hypothesis_seed(seed)
+    @settings(max_examples=examples, deadline=None, database=None,
               suppress_health_check=list(HealthCheck))
     @given(case=bad_cases())
     def one(case: tuple[str, str, str, list[str]]) -> None:

@@ -307,6 +307,10 @@ def validate(cfg: DictConfig | Config) -> Config:
     if not isinstance(obj.algo, spec.config):
         raise ConfigError(f"algo.name: {name!r} needs a {spec.config.__name__} config, this one "
                           f"is a {type(obj.algo).__name__} (wrong algo YAML?)")
+    # NaN and inf first, whatever part they are in: a range check alone lets inf through.
+    check_finite(obj)
+    obj.train.validate("train")
+    obj.env.validate("env")  # before the check below: a bad env.kind is named as such
     guide = guide_config_of(obj.algo).guide
     ara_only, who = getattr(spec.learner, "ARA_ONLY", None), name
     if ara_only is None and guide != "none":
@@ -314,10 +318,6 @@ def validate(cfg: DictConfig | Config) -> Config:
     check(ara_only is None or obj.env.kind == "ara", "env",
           f"+algo={who} trains on the ARA only (env=default), not env.kind="
           f"{obj.env.kind!r}: {ara_only}")
-    # NaN and inf first, whatever part they are in: a range check alone lets inf through.
-    check_finite(obj)
-    obj.train.validate("train")
-    obj.env.validate("env")
     obj.target.validate("target")
     obj.disturbance.validate("disturbance")
     obj.target.check_reach(obj.disturbance.max_displacement(), "target")
