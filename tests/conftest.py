@@ -25,11 +25,11 @@ def pytest_configure(config: pytest.Config) -> None:
         torch.set_num_threads(1)
 
 
-def load_benchmark(name: str) -> ModuleType:
-    """``benchmarks/<name>.py`` as a module (the scripts are not a package), registered in
-    ``sys.modules`` under ``name`` while it loads: dataclasses look their module up there.
-    """
-    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+def load_file(path: Path, name: str) -> ModuleType:
+    """The script at ``path`` as a module (benchmarks/ and tests/reference/ are not
+    packages), registered in ``sys.modules`` under ``name`` while it loads: dataclasses look
+    their module up there."""
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
     try:
@@ -37,6 +37,11 @@ def load_benchmark(name: str) -> ModuleType:
     finally:
         del sys.modules[name]
     return module
+
+
+def load_benchmark(name: str) -> ModuleType:
+    """``benchmarks/<name>.py`` as a module named ``name``."""
+    return load_file(BENCHMARKS / f"{name}.py", name)
 
 
 @pytest.fixture(scope="module")

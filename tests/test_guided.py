@@ -7,7 +7,6 @@ computed before the refactor (``tests/reference/egac_6d4fc21.pt``, recorded by
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
@@ -17,7 +16,7 @@ from typing import Any
 import pandas as pd
 import pytest
 import torch
-from conftest import load_benchmark
+from conftest import load_benchmark, load_file
 
 from egac.algos.ddpg import DDPG
 from egac.algos.guide import Encourager, EncouragerConfig
@@ -35,18 +34,7 @@ HERE = Path(__file__).resolve().parent / "reference"
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
-def _load(name: str) -> Any:
-    spec = importlib.util.spec_from_file_location(f"reference_{name}", HERE / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    try:
-        spec.loader.exec_module(module)
-    finally:
-        del sys.modules[spec.name]
-    return module
-
-
-rec = _load("record_egac")
+rec = load_file(HERE / "record_egac.py", "reference_record_egac")
 REF = torch.load(HERE / "egac_6d4fc21.pt", weights_only=True)
 
 

@@ -10,31 +10,18 @@ rounding, through the uncompiled and the compiled update alike.
 
 from __future__ import annotations
 
-import importlib.util
 import io
-import sys
 from pathlib import Path
-from typing import Any
 
 import pytest
 import torch
+from conftest import load_file
 
 HERE = Path(__file__).resolve().parent / "reference"
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
-def _load_recorder() -> Any:
-    spec = importlib.util.spec_from_file_location("reference_record", HERE / "record.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["reference_record"] = module
-    try:
-        spec.loader.exec_module(module)
-    finally:
-        del sys.modules["reference_record"]
-    return module
-
-
-rec = _load_recorder()
+rec = load_file(HERE / "record.py", "reference_record")
 REF = torch.load(HERE / "reference_ec05839.pt", weights_only=True)
 ALGOS = sorted(REF)
 
