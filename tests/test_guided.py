@@ -308,17 +308,15 @@ def test_guide_none_builds_the_plain_learner() -> None:
     assert GuideConfig().guide == "none"
 
 
-def test_a_composed_guide_runs_solo_in_a_population_sweep_saying_why() -> None:
+def test_every_composed_guide_is_a_population_member() -> None:
+    # Each pair trains as its solo run inside a population: tests/test_population_guides.py.
     from egac.population.sweep import why_solo
     for algo in LEARNERS:
         for guide in GUIDES:
-            reason = why_solo(compose_config([f"+algo={algo}", f"guide={guide}"]))
-            if (algo, guide) == ("ddpg", "arc"):
-                assert reason is None  # Eg-ac's population
-            else:
-                assert reason is not None and reason.startswith(f"guide={guide}: populations")
+            assert why_solo(compose_config([f"+algo={algo}", f"guide={guide}"])) is None
     assert why_solo(compose_config(["+algo=egac"])) is None
-    assert why_solo(compose_config(["+algo=sac", "guide=none"])) is None
+    assert why_solo(compose_config(["+algo=sac", "guide=jsrl", "algo.dropout=0.1"])
+                    ).startswith("algo.dropout=0.1")
 
 
 # ---------------------------------------------------------------------- command line

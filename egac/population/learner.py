@@ -11,7 +11,9 @@ stay whole and current, so
   actor forward over the stacked weights, each member's warm-up draws, exploration noise
   g(t) and, for Eg-ac, η from its own generators and a^E from its own encourager, then
   the blend of Eq. 4 over all members' rows at once (member k acts as its solo learner,
-  to the rounding of a batched product);
+  to the rounding of a batched product); members with the residual, jsrl or demos guide
+  (egac/algos/guided.py) act one by one instead, each its solo guided ``act``, their
+  update being DDPG's own;
 - a member's checkpoint state is its own ``state_dict()``
   (:meth:`PopulationLearner.member_state_dict`), the solo format that ``resume=`` and
   :func:`egac.evaluate.load_policy` load.
@@ -214,12 +216,11 @@ class PopulationLearner:
         self.act_dim = act_dim
         self.members = [make_learner(c.algo, obs_dim, act_dim, action_bound, device, c.seed)
                         for c in cfgs]
-        for m in self.members:
-            # Eg-ac, or DDPG with guide=arc (the same learner): the arc guide is batched
-            # below; the other guides train solo (egac/population/sweep.py why_solo).
-            if isinstance(m, Guided) and not isinstance(m.guide, ArcGuide):
-                raise ConfigError(f"algo.guide: populations batch the arc guide only, got "
-                                  f"guide={m.guide.NAME}")
+        # Eg-ac, or DDPG with guide=arc (the same learner): acting with the arc guide is
+        # batched below. The other guides (residual, jsrl, demos) act member by member,
+        # each its solo ``act`` (their update is DDPG's own, batched as any).
+        self._member_acting = any(isinstance(m, Guided) and not isinstance(m.guide, ArcGuide)
+                                  for m in self.members)
         self.ddpgs: list[DDPG] = [m.base if isinstance(m, Guided) else m  # type: ignore[misc]
                                   for m in self.members]
         first = self.ddpgs[0]
@@ -299,9 +300,14 @@ class PopulationLearner:
         warm-up action before its own ``learning_starts``, else its noise g(t), and for
         Eg-ac η at its own cap (:meth:`egac.algos.guide.ARC.sample`); each Eg-ac member's
         own encourager (its state of e(k−1)); then the blend of Eq. 4 over all K·n rows
-        at once, kept for the members whose guide is on at this step."""
+        at once, kept for the members whose guide is on at this step. Members with the
+        residual, jsrl or demos guide act one by one, each its solo guided ``act``."""
         k, n = self.k, obs.shape[1]
         acting = [True] * k if acting is None else list(acting)
+        if self._member_acting:
+            return torch.stack([m.act(obs[i], global_step) if acting[i]
+                                else obs.new_zeros(n, self.act_dim)
+                                for i, m in enumerate(self.members)])
         warm = [a and global_step < s for a, s in zip(acting, self._learning_starts,
                                                       strict=True)]
         policy = [a and not w for a, w in zip(acting, warm, strict=True)]
@@ -438,19 +444,7 @@ class PopulationLearner:
 
     def _guide_inputs(self, batch: Batch, global_step: int,
                       active: Sequence[bool]) -> tuple[Tensor, ...]:
-        """Each active Eg-ac member's blend inputs (a^E, η from its own ARC generator, at
-        its own cap, schedule and cutoff), stacked, with the mask of members whose guide is
-        on; ``()`` when none is."""
-        got = [g.inputs(Batch(*(f[k] for f in _fields(batch))), global_step)
-               if g is not None and active[k] else None for k, g in enumerate(self.guides)]
-        if all(x is None for x in got):
-            return ()
-        b = batch.obs.shape[1]
-        zeros = (batch.obs.new_zeros(b, 3), batch.obs.new_zeros(b, 5))
-        a_e = torch.stack([x[0] if x is not None else zeros[0] for x in got])
-        eta = torch.stack([x[1] if x is not None else zeros[1] for x in got])
-        on = torch.tensor([x is not None for x in got], device=self.device)
-        return a_e, eta, on
+        return guide_inputs(self.guides, batch, global_step, active)
 
     @torch.no_grad()
     def _adam_members(self, net: str, grads: list[Tensor], active: Sequence[bool]) -> None:
@@ -567,6 +561,8 @@ class PopulationLearner:
     def act_metrics(self, k: int) -> dict[str, Tensor]:
         """Member ``k``'s acting metrics since the last call (Eg-ac's ``guide/*``, as
         :meth:`egac.algos.egac.EgAC.act_metrics` gives them; none for DDPG)."""
+        if self._member_acting:
+            return self.members[k].act_metrics()
         if self._blend is None:
             return {}
         count = max(self._act_count[k], 1)
@@ -576,6 +572,25 @@ class PopulationLearner:
         self._share_sum[k] = 0.0
         self._act_count[k] = 0
         return out
+
+
+def guide_inputs(blends: Sequence[Any], batch: Batch, global_step: int,
+                 active: Sequence[bool]) -> tuple[Tensor, ...]:
+    """Each active guided member's blend inputs for one update (a^E, η from its own ARC
+    generator, at its own cap, schedule and cutoff: :meth:`egac.algos.guided.GuideBlend.
+    inputs` on its rows of the stacked ``batch``), stacked ``(K, B, 3)`` and ``(K, B, 5)``,
+    with the ``(K,)`` mask of members whose guide is on; ``()`` when none is. ``blends``:
+    each member's :class:`~egac.algos.guided.GuideBlend`, or None (no arc guide)."""
+    got = [g.inputs(Batch(*(f[k] for f in _fields(batch))), global_step)
+           if g is not None and active[k] else None for k, g in enumerate(blends)]
+    if all(x is None for x in got):
+        return ()
+    b = batch.obs.shape[1]
+    zeros = (batch.obs.new_zeros(b, 3), batch.obs.new_zeros(b, 5))
+    a_e = torch.stack([x[0] if x is not None else zeros[0] for x in got])
+    eta = torch.stack([x[1] if x is not None else zeros[1] for x in got])
+    on = torch.tensor([x is not None for x in got], device=batch.obs.device)
+    return a_e, eta, on
 
 
 def _fields(batch: Batch) -> tuple[Tensor, ...]:

@@ -69,16 +69,16 @@ class PopulationSAC(StackedMembers):
     def __init__(self, cfgs: Sequence[Config], obs_dim: int, act_dim: int,
                  action_bound: float, device: torch.device, impl: str = "bmm") -> None:
         super().__init__(cfgs, obs_dim, act_dim, action_bound, device, impl)
-        self.members: list[SAC]
-        first = self.members[0]
+        self.bases: list[SAC]
+        first = self.bases[0]
         self.auto_ent_coef = first.auto_ent_coef
-        if any(m.auto_ent_coef != self.auto_ent_coef for m in self.members):
+        if any(m.auto_ent_coef != self.auto_ent_coef for m in self.bases):
             raise ConfigError("algo.ent_coef: members of a population must all tune α "
                               "('auto') or all fix it")
-        self.add_group("ent_coef", [[m.log_ent_coef] for m in self.members],
-                       [m.ent_coef_opt for m in self.members] if self.auto_ent_coef else None,
+        self.add_group("ent_coef", [[m.log_ent_coef] for m in self.bases],
+                       [m.ent_coef_opt for m in self.bases] if self.auto_ent_coef else None,
                        [c.algo.lr_ent_coef for c in cfgs])
-        self.target_entropy = torch.tensor([m.target_entropy for m in self.members],
+        self.target_entropy = torch.tensor([m.target_entropy for m in self.bases],
                                            dtype=torch.float32, device=device)
         self._log_scale = first._log_scale  # act_dim and the bound are shared
         self._step = Step(self._update, "population SAC update", cfgs[0].algo.compile)
@@ -90,7 +90,7 @@ class PopulationSAC(StackedMembers):
         shape = batch.action.shape[1:]
         zero = torch.zeros(shape, device=self.device)
         eps_pi, eps_next = [], []
-        for m, a in zip(self.members, active, strict=True):
+        for m, a in zip(self.bases, active, strict=True):
             if a:
                 eps_pi.append(torch.randn(shape, generator=m.generator, device=self.device))
                 eps_next.append(torch.randn(shape, generator=m.generator, device=self.device))
@@ -101,12 +101,14 @@ class PopulationSAC(StackedMembers):
 
     def _update(self, obs: Tensor, action: Tensor, reward: Tensor, next_obs: Tensor,
                 terminated: Tensor, eps_pi: Tensor, eps_next: Tensor,
-                mask: Tensor | None) -> dict[str, Tensor]:
+                mask: Tensor | None, *tin: Tensor) -> dict[str, Tensor]:
         """One α, critic, actor and Polyak step of the members in ``mask`` (None: all), a
         pure function of tensors (compiled with ``algo.compile``), as
         :meth:`egac.algos.sac.SAC._update`: π(s) once, before the critic step, its
-        vector-Jacobian product carrying the actor loss's gradient back after it.
-        ``(K,)`` metrics, the inactive members' not yet zeroed."""
+        vector-Jacobian product carrying the actor loss's gradient back after it; ``tin``:
+        the arc guide's blend inputs (:meth:`guide_inputs`), the actor loss then scoring
+        the blend of the policy's sample where the guide is on (log π stays the
+        sample's, as solo). ``(K,)`` metrics, the inactive members' not yet zeroed."""
         batch = Batch(obs, action, reward, next_obs, terminated)
         aparams = [p.detach() for p in self.params["actor"]]
 
@@ -136,7 +138,7 @@ class PopulationSAC(StackedMembers):
         critic = self.network("critic")  # as it is after its step
 
         def actor_total(a: Tensor, lp: Tensor) -> tuple[Tensor, Tensor]:
-            q1, q2 = critic(obs, a)
+            q1, q2 = critic(obs, self.blended(obs, a, tin))
             losses = vmap(lambda q1, q2, lp, alpha: compute_loss_pi(
                 scored(q1, q2), obs, a, lp, alpha))(q1, q2, lp + self._log_scale, ent_coef)
             return losses.sum(), losses.detach()
@@ -155,9 +157,10 @@ class PopulationSAC(StackedMembers):
         metrics, 0 for the inactive members (so that summing them stays finite)."""
         active = [True] * self.k if active is None else list(active)
         mask = self.mask(active)
-        eps_pi, eps_next = self._draws(batch, active)
+        eps_pi, eps_next = self._draws(batch, active)  # then the guide's, as solo
+        tin = self.guide_inputs(batch, global_step, active)
         metrics = self._step(batch.obs, batch.action, batch.reward, batch.next_obs,
-                             batch.terminated, eps_pi, eps_next, mask)
+                             batch.terminated, eps_pi, eps_next, mask, *tin)
         for k, a in enumerate(active):
             self.n_updates[k] += a
         if mask is not None:

@@ -2,7 +2,8 @@
 are moved into stacks along a leading member axis.
 
 Each member is built exactly as its solo learner builds it (``seeded_init(seed)``, its
-generator); then its parameters, target copies, Adam moments and step counts are *moved
+generator; with its guide, :class:`~egac.algos.guided.Guided`, where ``algo.guide`` sets
+one: ``members`` are those learners, ``bases`` their SAC or TD3); then its parameters, target copies, Adam moments and step counts are *moved
 into* tensors stacked along a leading member axis, the member's own tensors becoming views
 of row k (learner.py's approach). The member objects stay whole and current, so acting is
 each member's own ``act`` (its warm-up draws and exploration from its own generator), and
@@ -16,6 +17,10 @@ gradients are independent). Adam and the Polyak step are masked: an inactive mem
 warming up to its own ``learning_starts``, or frozen after a failure — draws nothing, and
 its parameters, targets, Adam moments and step counts are left exactly as they were
 (``torch.where`` over the ``(K,)`` mask, so that a NaN member's gradients cannot leak in).
+With the arc guide (Eg-SAC, Eg-TD3), the actor loss scores the blend μ(s) ⊕ E(s) of each
+member whose guide is on (:meth:`StackedMembers.blended`), its a^E and η drawn as its solo
+update draws them (:func:`~egac.population.learner.guide_inputs`); the other guides leave
+the update as it is (their work is in acting, storing and when updates start).
 """
 
 from __future__ import annotations
@@ -31,11 +36,13 @@ from torch.utils._pytree import tree_map
 
 from egac.algos.base import OffPolicyLearner
 from egac.algos.functional import Adam, in_precision
+from egac.algos.guided import Guided
 from egac.buffer import Batch
 from egac.checks import ConfigError
-from egac.config import ALGOS, Config
+from egac.config import Config, make_learner
 from egac.population.learner import (
     MaskCache,
+    guide_inputs,
     masked_adam_,
     masked_soft_update_,
     stack,
@@ -92,10 +99,14 @@ class StackedMembers:
         self.precision = cfgs[0].algo.precision
         self.device = device
         self.act_dim = act_dim
-        self.members: list[Any] = [ALGOS[self.ALGO].learner(obs_dim, act_dim, action_bound,
-                                                            c.algo, device, c.seed)
-                                   for c in cfgs]
-        first: OffPolicyLearner = self.members[0]
+        self.members: list[Any] = [make_learner(c.algo, obs_dim, act_dim, action_bound,
+                                                device, c.seed) for c in cfgs]
+        """What the trainer sees of each member: its solo learner (a guided one,
+        :class:`~egac.algos.guided.Guided`, where ``algo.guide`` is set), so acting, the
+        guide's hooks and checkpoints are the solo run's."""
+        self.bases: list[Any] = [m.base if isinstance(m, Guided) else m for m in self.members]
+        """Each member's base learner (SAC or TD3), whose tensors are stacked."""
+        first: OffPolicyLearner = self.bases[0]
         self.param_names = first.param_names
         self.params: dict[str, list[Tensor]] = {}
         self.exp_avg: dict[str, list[Tensor]] = {}
@@ -104,11 +115,11 @@ class StackedMembers:
         self.lr: dict[str, Tensor] = {}
         lrs = {"actor": [c.algo.lr_actor for c in cfgs], "critic": [c.algo.lr_critic for c in cfgs]}
         for net in first.networks:
-            self.add_group(net, [list(m.networks[net].parameters()) for m in self.members],
-                           [getattr(m, f"{net}_opt") for m in self.members], lrs[net])
+            self.add_group(net, [list(m.networks[net].parameters()) for m in self.bases],
+                           [getattr(m, f"{net}_opt") for m in self.bases], lrs[net])
         self.targets: dict[str, list[Tensor]] = {"actor": []}
         for net in first.targets:
-            self.targets[net] = stack([list(m.targets[net].parameters()) for m in self.members])
+            self.targets[net] = stack([list(m.targets[net].parameters()) for m in self.bases])
         self.betas = (first.actor_opt.beta1, first.actor_opt.beta2)
         self.eps = first.actor_opt.eps
         f32 = dict(dtype=torch.float32, device=device)
@@ -118,6 +129,9 @@ class StackedMembers:
         self.stacked_targets = {n: stacked_module(m, k) for n, m in first.targets.items()}
         self.n_updates = [0] * k
         """Each member's update count."""
+        self.blends = [getattr(m, "action_transform", None) for m in self.bases]
+        """Each member's arc-guide blend inside its actor loss
+        (:class:`~egac.algos.guided.GuideBlend`; None without the arc guide)."""
         self.mask = MaskCache(self.device)
         """Members' ``active`` as a ``(K,)`` device mask, None when all are."""
 
@@ -144,6 +158,22 @@ class StackedMembers:
                             for k, m in enumerate(self.members)])
 
     # ---------------------------------------------------------------------- learning
+    def guide_inputs(self, batch: Batch, global_step: int,
+                     active: Sequence[bool]) -> tuple[Tensor, ...]:
+        """The arc guide's blend inputs of the ``active`` members whose guide is on
+        (:func:`egac.population.learner.guide_inputs`); ``()`` when none is."""
+        return guide_inputs(self.blends, batch, global_step, active)
+
+    def blended(self, obs: Tensor, action: Tensor, tin: tuple[Tensor, ...]) -> Tensor:
+        """``action`` ``(K, B, act_dim)`` inside the actor loss: μ(s) ⊕ E(s) (Eq. 4) for the
+        members whose guide is on (``tin``'s mask), as their solo loss scores it; the
+        action itself for the others and when ``tin`` is ``()``."""
+        if not tin:
+            return action
+        a_e, eta, on = tin
+        blend = next(b for b in self.blends if b is not None)  # the bound is shared
+        return torch.where(on.view(-1, 1, 1), blend(obs, action, a_e, eta), action)
+
     def fn(self, module: nn.Module, names: list[str], params: list[Tensor]
            ) -> Callable[..., Any]:
         """Stacked ``module`` as a function of stacked ``params``, in ``algo.precision``
@@ -209,7 +239,7 @@ class StackedMembers:
         stacks in place; its update count is its critic's Adam step count (one critic step
         per update)."""
         self.members[k].load_state_dict(sd)
-        self.n_updates[k] = int(self.members[k].critic_opt.step.item())
+        self.n_updates[k] = int(self.bases[k].critic_opt.step.item())
 
     def act_metrics(self, k: int) -> dict[str, Tensor]:
         """Member ``k``'s acting metrics since the last call."""

@@ -42,7 +42,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 from egac.checkpoint import CheckpointError, checkpoints_newest_first
 from egac.checks import ConfigError
-from egac.config import ALGOS, Config, resolve_threads, to_primitive, validate
+from egac.config import Config, resolve_threads, to_primitive, validate
 from egac.population.learner import POPULATION_ALGOS
 from egac.population.trainer import MEMBER_KEYS, train_population
 from egac.sim.obs import OBS_DIM
@@ -105,11 +105,6 @@ def why_solo(cfg: Config) -> str | None:
     if cfg.algo.name not in POPULATION_ALGOS:
         return (f"algo {cfg.algo.name!r}: populations train "
                 f"{', '.join(POPULATION_ALGOS)} so far")
-    guide = getattr(cfg.algo, "guide", "none")
-    if guide not in (ALGOS[cfg.algo.name].guide, "none") and (cfg.algo.name, guide) != (
-            "ddpg", "arc"):
-        return (f"guide={guide}: populations batch the arc guide on DDPG (+algo=egac or "
-                f"+algo=ddpg guide=arc) so far, not guide={guide} on {cfg.algo.name}")
     if cfg.env.kind != "ara":
         return (f"env.kind={cfg.env.kind}: populations step the ARA's batched simulator, "
                 "not gymnasium envs")

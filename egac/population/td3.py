@@ -48,8 +48,8 @@ class PopulationTD3(StackedMembers):
     def __init__(self, cfgs: Sequence[Config], obs_dim: int, act_dim: int,
                  action_bound: float, device: torch.device, impl: str = "bmm") -> None:
         super().__init__(cfgs, obs_dim, act_dim, action_bound, device, impl)
-        self.members: list[TD3]
-        first = self.members[0]
+        self.bases: list[TD3]
+        first = self.bases[0]
         self.policy_delay = first.variant.policy_delay
         self._smoothing_clip = first._smoothing_clip  # shared keys: the clip and the bound
         self._bound = first.action_bound
@@ -69,11 +69,14 @@ class PopulationTD3(StackedMembers):
 
     def _update(self, actor_step: bool, obs: Tensor, action: Tensor, reward: Tensor,
                 next_obs: Tensor, terminated: Tensor, smoothing: Tensor | None,
-                mask: Tensor | None, actor_mask: Tensor | None) -> dict[str, Tensor]:
+                mask: Tensor | None, actor_mask: Tensor | None, *tin: Tensor
+                ) -> dict[str, Tensor]:
         """One critic step of the members in ``mask`` and, when ``actor_step`` (a Python
         bool: one graph each way), one actor and Polyak step of those in ``actor_mask``
-        (None: all), a pure function of tensors, as :meth:`egac.algos.td3.TD3._update`.
-        ``(K,)`` metrics, not yet masked."""
+        (None: all), a pure function of tensors, as :meth:`egac.algos.td3.TD3._update`;
+        ``tin``: the arc guide's blend inputs of the members due (:meth:`guide_inputs`),
+        the actor loss then scoring μ(s) ⊕ E(s) where the guide is on. ``(K,)`` metrics,
+        not yet masked."""
         batch = Batch(obs, action, reward, next_obs, terminated)
         q_target = compute_q_target(self.target("actor"), self.target("critic"), batch,
                                     self.gamma.unsqueeze(-1), smoothing, self._smoothing_clip,
@@ -85,7 +88,7 @@ class PopulationTD3(StackedMembers):
         critic = self._first_critic()
 
         def actor_total(pa: list[Tensor]) -> tuple[Tensor, Tensor]:
-            q = critic(obs, self.network("actor", pa)(obs))
+            q = critic(obs, self.blended(obs, self.network("actor", pa)(obs), tin))
             losses = vmap(lambda q: compute_loss_pi(scored(q), scored(q), obs))(q)
             return losses.sum(), losses.detach()
 
@@ -112,9 +115,10 @@ class PopulationTD3(StackedMembers):
             zero = torch.zeros(shape, device=self.device)
             smoothing = torch.stack([
                 m._smoothing_std * torch.randn(shape, generator=m.generator, device=self.device)
-                if a else zero for m, a in zip(self.members, active, strict=True)])
+                if a else zero for m, a in zip(self.bases, active, strict=True)])
+        tin = self.guide_inputs(batch, global_step, due)  # after the smoothing, as solo
         metrics = self._step(any(due), batch.obs, batch.action, batch.reward, batch.next_obs,
-                             batch.terminated, smoothing, mask, actor_mask)
+                             batch.terminated, smoothing, mask, actor_mask, *tin)
         if "actor_loss" in metrics:
             new = metrics["actor_loss"]
             self._last_actor_loss = (new if actor_mask is None else
@@ -128,7 +132,7 @@ class PopulationTD3(StackedMembers):
     def member_state_dict(self, k: int) -> dict[str, Any]:
         """Member ``k``'s state in the solo TD3 format, its update count and last actor
         loss (for ``policy_delay``) set from the population's."""
-        m = self.members[k]
+        m = self.bases[k]
         m.n_updates = self.n_updates[k]
         m._last_actor_loss = self._last_actor_loss[k].clone()
         return super().member_state_dict(k)
@@ -136,8 +140,8 @@ class PopulationTD3(StackedMembers):
     def load_member_state_dict(self, k: int, sd: dict[str, Any]) -> None:
         """Restore member ``k`` from its solo TD3's state dict, update count and last actor
         loss included."""
-        m = self.members[k]
-        m.load_state_dict(sd)
+        self.members[k].load_state_dict(sd)
+        m = self.bases[k]
         self.n_updates[k] = m.n_updates
         last = self._last_actor_loss.clone()  # metrics returned before may hold the old one
         last[k] = m._last_actor_loss.to(self.device)

@@ -91,6 +91,9 @@ MEMBER_KEYS = ("seed", "algo.lr_actor", "algo.lr_critic", "algo.gamma", "algo.ta
                "algo.encourager.theta_e", "algo.arc.eta_cap", "algo.arc.cutoff_step",
                "algo.arc.schedule", "algo.hrlp.mode", "algo.hrlp.progress_gain",
                "algo.hrlp.regress_gain", "algo.hrlp.potential_scale",
+               # the other guides' (egac/algos/guided.py), per member in its guide object
+               "algo.residual.random_warmup", "algo.jsrl.h0", "algo.jsrl.stages",
+               "algo.jsrl.window", "algo.jsrl.tolerance", "algo.demos.steps",
                # SAC's, per member in egac/population/sac.py (tests/test_population_sac.py)
                "algo.lr_ent_coef", "algo.target_entropy", "algo.ent_coef_init")
 """The config keys in which members of one population may differ (and ``resume``, each
@@ -267,7 +270,10 @@ class PopulationTrainer:
         self.buffer = StackedReplayBuffer(cfg.algo.buffer_size, self.env.obs_dim,
                                           self.env.act_dim, self.device,
                                           [derive_seed(c.seed, 1) for c in self.cfgs])
-        self.learning_starts = [c.algo.learning_starts for c in self.cfgs]
+        # The buffer size from which each member updates: its learner's (a guide's: the
+        # demos guide waits for its demonstrations), else algo.learning_starts, as solo.
+        self.learning_starts = [getattr(m, "learning_starts", c.algo.learning_starts)
+                                for m, c in zip(self.learner.members, self.cfgs, strict=True)]
         self.global_step = 0
         self.updates = [0] * k
         self.pending_updates = [0.0] * k
@@ -490,6 +496,7 @@ class PopulationTrainer:
         log_every, ckpt_every = tc.log_interval, tc.checkpoint_interval
         batch_size = cfg.algo.batch_size
         shaping = [getattr(m, "transform_reward", None) for m in learner.members]
+        storing = [getattr(m, "stored_action", None) for m in learner.members]
         step_start, t_start = self.global_step, time.perf_counter()
         obs = self.obs
         evals: list[dict[str, dict[str, float]] | None] = [None] * k
@@ -504,6 +511,9 @@ class PopulationTrainer:
                     reward = torch.stack([f(obs[i], final_obs[i], reward[i], terminated[i])
                                           if f is not None and live[i] else reward[i]
                                           for i, f in enumerate(shaping)])
+                if any(f is not None for f in storing):  # a residual guide stores its r
+                    action = torch.stack([f(action[i]) if f is not None and live[i]
+                                          else action[i] for i, f in enumerate(storing)])
                 buffer.add(obs, action, reward, final_obs, terminated)
                 done = members(out.terminated | out.truncated, k)
                 ret, length = members(out.episode_return, k), members(out.episode_length, k)
