@@ -50,8 +50,9 @@ A run counts as finished when it holds its final checkpoint; finished runs are n
 trained again, so rerunning a part continues it. ``--analyse-only ROOT [ROOT ...]`` trains
 nothing and analyses every finished run under the roots (the same learner+guide from
 several roots pooled; an unfinished run is skipped, saying so); it evaluates the tracking of
-checkpoints not yet evaluated unless ``--no-tracking``. Do not run two parts on one
-``--out`` at the same time.
+checkpoints not yet evaluated unless ``--no-tracking``; ``--max-seeds N`` keeps each
+learner+guide's N lowest seeds (roots pooled from other studies may hold more). Do not
+run two parts on one ``--out`` at the same time.
 """
 
 from __future__ import annotations
@@ -238,6 +239,23 @@ def finished_runs(roots: Sequence[Path]) -> tuple[list[Path], list[str]]:
                 skipped.append(f"{provenance.relative_path(path)}: no final checkpoint "
                                "(unfinished), skipped")
     return runs, skipped
+
+
+def lowest_seeds(runs: Sequence[Path], n: int) -> tuple[list[Path], list[str]]:
+    """Of each learner+guide's finished ``runs``, those of its ``n`` lowest seeds (so that
+    pooled roots compare every pair on the same seeds), and a line for each left out."""
+    by_label: dict[str, list[tuple[int, str, Path]]] = {}
+    for path in runs:
+        cfg = run_config(path)
+        label, _ = label_of(cfg["algo"]["name"], cfg["algo"].get("guide"))
+        by_label.setdefault(label, []).append((int(cfg["seed"]), str(path), path))
+    keep, dropped = [], []
+    for label, got in by_label.items():
+        got.sort()
+        keep += [p for *_, p in got[:n]]
+        dropped += [f"{provenance.relative_path(p)}: {label} seed {s} beyond --max-seeds {n}"
+                    for s, _, p in got[n:]]
+    return sorted(keep), dropped
 
 
 # ------------------------------------------------------------------------- measures
@@ -528,6 +546,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         "<repo>/runs/guided_rl_smoke with --smoke)")
     p.add_argument("--analyse-only", type=Path, nargs="+", default=None, metavar="ROOT",
                    help="train nothing: analyse every finished run under these roots")
+    p.add_argument("--max-seeds", type=int, default=None, metavar="N",
+                   help="analyse each learner+guide's N lowest seeds only (default: all)")
     p.add_argument("--no-tracking", action="store_true",
                    help="skip the Exp. 1 / Exp. 2 tracking evaluation")
     p.add_argument("--eval-overrides", type=shlex.split, default=None,
@@ -552,6 +572,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         args.eval_overrides = list(SMOKE_EVAL) if args.smoke else []
     if args.seeds < 1 or args.first_seed < 0:
         p.error("--seeds must be >= 1 and --first-seed >= 0")
+    if args.max_seeds is not None and args.max_seeds < 1:
+        p.error(f"--max-seeds must be >= 1, got {args.max_seeds}")
     args.out = (args.out or provenance.ROOT / "runs" / ("guided_rl_smoke" if args.smoke
                                                         else "guided_rl")).resolve()
     return args
@@ -577,6 +599,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     else:
         roots = [r.resolve() for r in args.analyse_only]
     run_dirs, skipped = finished_runs(roots)
+    if args.max_seeds is not None:
+        run_dirs, beyond = lowest_seeds(run_dirs, args.max_seeds)
+        skipped += beyond
     for s in skipped:
         print(s, flush=True)
     if not args.no_tracking and run_dirs and not evaluate_missing(run_dirs, roots, args):

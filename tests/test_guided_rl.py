@@ -86,6 +86,13 @@ def test_analyse_only_pools_the_parts_as_one_root_of_both(study, parts) -> None:
     single = study.main(["--analyse-only", str(one), "--no-tracking", "--reps", "100",
                          "--json", str(root / "one.json")])
     assert single["summary"] == both["summary"] and single["ratios"] == both["ratios"]
+    # --max-seeds: every pair on its lowest seeds only (Eg-ac's seed 1 left out, saying so).
+    first = study.main(["--analyse-only", str(root / "a"), str(root / "b"), "--no-tracking",
+                        "--reps", "100", "--max-seeds", "1", "--json", str(root / "m.json")])
+    assert {k: v["seeds"] for k, v in first["summary"].items()} == {"ddpg+arc": [0],
+                                                                    "ddpg+none": [0]}
+    assert [s.endswith("ddpg+arc seed 1 beyond --max-seeds 1") for s in first["skipped"]
+            ] == [True]
 
 
 def test_a_rerun_trains_nothing_finished_and_an_unfinished_run_is_skipped(study,
