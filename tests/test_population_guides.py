@@ -153,3 +153,15 @@ def test_a_guided_sweep_through_the_launcher_trains_one_population_per_learner(
         assert len(loaded.runs) == n
         got = loaded.scalars[loaded.scalars["tag"] == tag]
         assert got["run"].nunique() == n and (got["value"] > 0).any(), name
+
+
+@pytest.mark.parametrize(("algo", "guide"), [("sac", "jsrl"), ("ddpg", "residual")])
+def test_a_resumed_guided_population_ends_as_the_uninterrupted_one(algo: str, guide: str,
+                                                                   tmp_path: Path) -> None:
+    # The guide's state (JSRL's stage, ring of returns and per-env step counts; the
+    # residual's evaluation encourager; every encourager's e(k-1)) is in each member's
+    # checkpoint: killed after step 200 and resumed, the runs end bit for bit as before.
+    from test_population import assert_resumed_population_ends_as_uninterrupted
+
+    assert_resumed_population_ends_as_uninterrupted(
+        algo, [[f"guide={guide}", *m] for m in GUIDE_MEMBERS[guide]], tmp_path)
