@@ -3,11 +3,12 @@ are moved into stacks along a leading member axis.
 
 Each member is built exactly as its solo learner builds it (``seeded_init(seed)``, its
 generator; with its guide, :class:`~egac.algos.guided.Guided`, where ``algo.guide`` sets
-one: ``members`` are those learners, ``bases`` their SAC or TD3); then its parameters, target copies, Adam moments and step counts are *moved
-into* tensors stacked along a leading member axis, the member's own tensors becoming views
-of row k (learner.py's approach). The member objects stay whole and current, so acting is
-each member's own ``act`` (its warm-up draws and exploration from its own generator), and
-a member's checkpoint state is its own ``state_dict()``, the solo format that ``resume=``
+one: ``members`` are those learners, ``bases`` their SAC or TD3); then its parameters,
+target copies, Adam moments and step counts are *moved into* tensors stacked along a
+leading member axis, the member's own tensors becoming views of row k (learner.py's
+approach). The member objects stay whole and current, so acting is each member's own
+``act`` (its warm-up draws and exploration from its own generator), and a member's
+checkpoint state is its own ``state_dict()``, the solo format that ``resume=``
 and :func:`egac.evaluate.load_policy` load.
 
 The batched update runs the networks' own forward with every ``nn.Linear`` a batched
