@@ -15,7 +15,7 @@ For each learner and K, in a fresh interpreter:
 - ``member-steps/s``: the population's training loop (act, env step, buffer, one update
   per member per env step) in steady state, K × env steps per second.
 
-    python benchmarks/bench_population.py [--algos ddpg,egac] [--ks 1 4 16 64]
+    python benchmarks/bench_population.py [--algos ddpg,sac,egac] [--ks 1 4 16 64]
         [--compile] [--precisions fp32,bf16] [--threads 1] [--device cpu|cuda] [--json FILE]
 """
 
@@ -39,7 +39,7 @@ from egac import profiling
 from egac.buffer import Batch
 from egac.compose import compose_config
 from egac.flops import critic_layers, gemm_flops, update_gemms
-from egac.population.learner import PopulationLearner
+from egac.population.sac import make_population_learner
 from egac.population.trainer import PopulationTrainer
 
 OBS, ACT = 9, 3
@@ -105,7 +105,8 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
 
     # -- the update alone
     device = torch.device(spec.get("device", "cpu"))
-    learner = PopulationLearner(cfgs, OBS, ACT, cfg.env.action_bound, device, spec["impl"])
+    learner = make_population_learner(cfgs, OBS, ACT, cfg.env.action_bound, device,
+                                      spec["impl"])
     batch = _batch(k, a.batch_size, torch.Generator().manual_seed(0), device)
     step = 0  # Eg-ac's guided phase: the actor loss through the blend
     t0 = time.perf_counter()
@@ -121,7 +122,8 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
     dtype = torch.bfloat16 if spec.get("precision") == "bf16" else torch.float32
     rate = bmm_rate(k, a.batch_size, dtype, device=device)
     gbps = bandwidth(device)
-    n_params = sum(p[0].numel() for net in ("actor", "critic") for p in learner.params[net])
+    # Every trained tensor (SAC: log α too), one member's row of each stack.
+    n_params = sum(p[0].numel() for ps in learner.params.values() for p in ps)
     rec.update(update_gflop=flops / 1e9, bmm_gflops=rate, bandwidth_gbps=gbps,
                params_per_member=n_params,
                product_floor_ms=1e3 * flops / (rate * 1e9),
@@ -173,7 +175,7 @@ def table(records: list[dict[str, Any]]) -> str:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--algos", default="ddpg,egac")
+    p.add_argument("--algos", default="ddpg,sac,egac", help="of ddpg, egac, td3, sac")
     p.add_argument("--ks", type=int, nargs="+", default=[1, 4, 16, 64])
     p.add_argument("--impls", default="bmm")
     p.add_argument("--precisions", default="fp32")

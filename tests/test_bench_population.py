@@ -28,3 +28,16 @@ def test_a_population_record_has_its_update_its_floor_and_its_loop() -> None:
     critic = (9 * 16 + 16) + (3 * 16 + 16) + (32 * 16 + 16) + (16 * 1 + 1)
     assert rec["params_per_member"] == actor + critic
     assert bench.table([rec]).count("\n") == 2
+
+
+def test_a_sac_population_record_counts_its_twin_critics_and_temperature() -> None:
+    bench = load_benchmark("bench_population")
+    spec = {"algo": "sac", "K": 2, "impl": "bmm", "precision": "fp32", "compile": False,
+            "threads": 1, "device": "cpu", "updates": 2, "loop_warmup": 5, "loop_steps": 10,
+            "overrides": TINY}
+    rec = bench.measure(spec)
+    assert math.isfinite(rec["x_floor"]) and rec["member_steps_per_s"] > 0
+    # Mean and log-std heads, two critics, log α.
+    actor = 9 * 16 + 16 + 16 * 16 + 16 + 2 * (16 * 3 + 3)
+    critic = (9 * 16 + 16) + (3 * 16 + 16) + (32 * 16 + 16) + (16 * 1 + 1)
+    assert rec["params_per_member"] == actor + 2 * critic + 1
