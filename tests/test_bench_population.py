@@ -12,12 +12,16 @@ TINY = ["algo.actor_hidden=[16,16]", "algo.critic_state_hidden=[16]",
         "algo.batch_size=16", "algo.learning_starts=32", "algo.buffer_size=500"]
 
 
-def test_a_population_record_has_its_update_its_floor_and_its_loop() -> None:
-    bench = load_benchmark("bench_population")
-    spec = {"algo": "egac", "K": 2, "impl": "bmm", "precision": "fp32", "compile": False,
+def _spec(algo: str) -> dict:
+    """Two members of ``algo``, uncompiled, a short loop."""
+    return {"algo": algo, "K": 2, "impl": "bmm", "precision": "fp32", "compile": False,
             "threads": 1, "device": "cpu", "updates": 2, "loop_warmup": 5, "loop_steps": 10,
             "overrides": TINY}
-    rec = bench.measure(spec)
+
+
+def test_a_population_record_has_its_update_its_floor_and_its_loop() -> None:
+    bench = load_benchmark("bench_population")
+    rec = bench.measure(_spec("egac"))
     for key in ("update_ms_per_member", "floor_ms_per_member", "x_floor", "product_floor_ms",
                 "optimiser_floor_ms", "bmm_gflops", "bandwidth_gbps", "member_steps_per_s",
                 "loop_act_ms", "loop_update_ms"):
@@ -32,10 +36,7 @@ def test_a_population_record_has_its_update_its_floor_and_its_loop() -> None:
 
 def test_a_sac_population_record_counts_its_twin_critics_and_temperature() -> None:
     bench = load_benchmark("bench_population")
-    spec = {"algo": "sac", "K": 2, "impl": "bmm", "precision": "fp32", "compile": False,
-            "threads": 1, "device": "cpu", "updates": 2, "loop_warmup": 5, "loop_steps": 10,
-            "overrides": TINY}
-    rec = bench.measure(spec)
+    rec = bench.measure(_spec("sac"))
     assert math.isfinite(rec["x_floor"]) and rec["member_steps_per_s"] > 0
     # Mean and log-std heads, two critics, log α.
     actor = 9 * 16 + 16 + 16 * 16 + 16 + 2 * (16 * 3 + 3)

@@ -305,9 +305,7 @@ class PopulationLearner:
         k, n = self.k, obs.shape[1]
         acting = [True] * k if acting is None else list(acting)
         if self._member_acting:
-            return torch.stack([m.act(obs[i], global_step) if acting[i]
-                                else obs.new_zeros(n, self.act_dim)
-                                for i, m in enumerate(self.members)])
+            return act_one_by_one(self.members, obs, global_step, acting, self.act_dim)
         warm = [a and global_step < s for a, s in zip(acting, self._learning_starts,
                                                       strict=True)]
         policy = [a and not w for a, w in zip(acting, warm, strict=True)]
@@ -442,10 +440,6 @@ class PopulationLearner:
             on = on.view(-1, 1, 1)
         return torch.where(on, self._blend(obs, mu, a_e, eta), mu)
 
-    def _guide_inputs(self, batch: Batch, global_step: int,
-                      active: Sequence[bool]) -> tuple[Tensor, ...]:
-        return guide_inputs(self.guides, batch, global_step, active)
-
     @torch.no_grad()
     def _adam_members(self, net: str, grads: list[Tensor], active: Sequence[bool]) -> None:
         """Eager Adam: each active member's step on its own rows, one ``torch._fused_adam_``
@@ -517,7 +511,7 @@ class PopulationLearner:
         member on their rows (:meth:`_adam_members`)."""
         active = [True] * self.k if active is None else list(active)
         mask = self._mask(active)
-        tin = self._guide_inputs(batch, global_step, active)
+        tin = guide_inputs(self.guides, batch, global_step, active)
         if self._update_step.compiled:
             loss_q, loss_pi = self._update_step(
                 self._all_active if mask is None else mask, batch, tin)
@@ -572,6 +566,16 @@ class PopulationLearner:
         self._share_sum[k] = 0.0
         self._act_count[k] = 0
         return out
+
+
+def act_one_by_one(members: Sequence[Any], obs: Tensor, global_step: int,
+                   acting: Sequence[bool] | None, act_dim: int) -> Tensor:
+    """Each member's own solo ``act`` on its envs: ``(K, n, obs_dim) -> (K, n, act_dim)``;
+    zeros for members not ``acting`` (frozen ones: their NaN actor must not drive their
+    envs)."""
+    return torch.stack([m.act(obs[k], global_step) if acting is None or acting[k]
+                        else obs.new_zeros(obs.shape[1], act_dim)
+                        for k, m in enumerate(members)])
 
 
 def guide_inputs(blends: Sequence[Any], batch: Batch, global_step: int,

@@ -43,6 +43,7 @@ from egac.checks import ConfigError
 from egac.config import Config, make_learner
 from egac.population.learner import (
     MaskCache,
+    act_one_by_one,
     guide_inputs,
     masked_adam_,
     masked_soft_update_,
@@ -154,9 +155,7 @@ class StackedMembers:
         """Each member's own action on its envs: ``(K, n, obs_dim) -> (K, n, act_dim)``;
         zeros for members not ``acting`` (frozen ones: their NaN actor must not drive
         their envs)."""
-        return torch.stack([m.act(obs[k], global_step) if acting is None or acting[k]
-                            else obs.new_zeros(obs.shape[1], self.act_dim)
-                            for k, m in enumerate(self.members)])
+        return act_one_by_one(self.members, obs, global_step, acting, self.act_dim)
 
     # ---------------------------------------------------------------------- learning
     def guide_inputs(self, batch: Batch, global_step: int,
