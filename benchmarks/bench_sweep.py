@@ -16,7 +16,8 @@ real ``python -m egac.train -m`` multirun per launcher. Printed and written (``-
   interval (egac.analysis), which should contain 1.
 
     python benchmarks/bench_sweep.py [--runs 16] [--steps 20000] [--launchers local,population]
-        [--out runs/bench_sweep] [--json benchmarks/results_sweep_cpu.json] [--extra "..."]
+        [--processes 1] [--out runs/bench_sweep] [--json benchmarks/results_sweep_cpu.json]
+        [--extra "..."]
 """
 
 from __future__ import annotations
@@ -53,14 +54,15 @@ def cores() -> int:
     return len(os.sched_getaffinity(0))
 
 
-def sweep_command(launcher: str, runs: int, steps: int, out: Path, extra: list[str]
-                  ) -> list[str]:
+def sweep_command(launcher: str, runs: int, steps: int, out: Path, extra: list[str],
+                  processes: int = 1) -> list[str]:
     cmd = [sys.executable, "-m", "egac.train", "-m", "+algo=egac", f"seed=range({runs})",
            f"train.total_steps={steps}", "train.progress_bar=false", *extra,
            f"hydra.sweep.dir={out}"]
     if launcher == "local":
         return [*cmd, "hydra/launcher=local", f"hydra.launcher.n_jobs={min(cores(), runs)}"]
-    return [*cmd, "hydra/launcher=population", f"hydra.launcher.threads={cores()}"]
+    return [*cmd, "hydra/launcher=population", f"hydra.launcher.processes={processes}",
+            f"hydra.launcher.threads={max(1, cores() // processes)}"]
 
 
 def floor_s(runs: int, steps: int, extra: list[str]) -> dict[str, float]:
@@ -105,6 +107,9 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=20_000)
     p.add_argument("--launchers", default="local,population")
     p.add_argument("--out", type=Path, default=Path("runs/bench_sweep"))
+    p.add_argument("--processes", type=int, default=1,
+                   help="the population launcher's hydra.launcher.processes: populations "
+                        "side by side, the cores shared out among them as threads")
     p.add_argument("--extra", type=shlex.split, default=["env.compile=true"],
                    help="overrides for every run (default: the studies' env.compile=true)")
     p.add_argument("--threshold", type=float, default=THRESHOLD)
@@ -119,7 +124,7 @@ def main() -> None:
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit,
         "machine": f"{platform.processor() or platform.machine()}, {cores()} cores",
         "torch": torch.__version__, "runs": args.runs, "steps": args.steps,
-        "extra": args.extra, "wall_s": {}}
+        "extra": args.extra, "processes": args.processes, "wall_s": {}}
     dirs = {}
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
     for launcher in args.launchers.split(","):
@@ -127,7 +132,7 @@ def main() -> None:
         dirs[launcher] = out
         if args.analyse_only:
             continue
-        cmd = sweep_command(launcher, args.runs, args.steps, out, args.extra)
+        cmd = sweep_command(launcher, args.runs, args.steps, out, args.extra, args.processes)
         print("$", shlex.join(cmd), flush=True)
         t0 = time.perf_counter()
         rc = subprocess.run(cmd, env=env, cwd=ROOT).returncode

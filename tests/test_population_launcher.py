@@ -17,7 +17,7 @@ from omegaconf import OmegaConf
 from egac import analysis
 from egac.compose import compose
 from egac.config import validate
-from egac.population.sweep import Job, member_bytes, plan
+from egac.population.sweep import Job, fill, member_bytes, plan
 
 SHORT = ("+experiment=smoke", "train.total_steps=300", "env.max_episode_steps=40")
 
@@ -62,17 +62,23 @@ def test_population_sweep_reads_like_the_joblib_sweep_of_the_same_grid(tmp_path:
                 == OmegaConf.load(tmp_path / "solo" / run / ".hydra" / "overrides.yaml"))
 
 
-def test_a_mixed_sweep_splits_into_one_population_per_algo(tmp_path: Path) -> None:
+def test_a_mixed_sweep_splits_into_one_population_per_algo_side_by_side(
+        tmp_path: Path) -> None:
     proc = sweep(tmp_path, "mixed", "+algo=ddpg,egac,sac", "seed=0,1",
-                 "hydra/launcher=population")
+                 "hydra/launcher=population", "hydra.launcher.processes=2")
     assert proc.returncode == 0, proc.stderr[-3000:]
     err = proc.stderr
     assert "6 jobs in 3 units" in err
-    assert "jobs 0, 1 as one population" in err  # ddpg, seeds 0 and 1
-    assert "jobs 2, 3 as one population" in err  # egac
-    assert "jobs 4, 5 as one population" in err  # sac
+    assert "3 populations side by side in 2 worker processes, 1 torch thread each" in err
+    assert "jobs 0, 1 as one population (in a worker)" in err  # ddpg, seeds 0 and 1
+    assert "jobs 2, 3 as one population (in a worker)" in err  # egac
+    assert "jobs 4, 5 as one population (in a worker)" in err  # sac
     runs = analysis.load(tmp_path / "mixed").runs
     assert sorted(runs["algo"]) == ["ddpg", "ddpg", "egac", "egac", "sac", "sac"]
+    for d in (tmp_path / "mixed").iterdir():
+        if d.is_dir() and not d.name.startswith("."):
+            assert (d / "checkpoints" / "step_000000300.pt").exists()
+            assert "population of 2 members" in (d / "train.log").read_text()
 
 
 def test_a_job_that_cannot_start_fails_alone(tmp_path: Path) -> None:
@@ -105,6 +111,19 @@ def test_plan_groups_by_everything_but_member_keys_and_splits_by_budget() -> Non
     assert [[j.idx for j in u.jobs] for u in units] == [[0, 1], [3]]
     units = plan(jobs[:2] + jobs[3:4], max_members=1, memory_budget_gb=None)
     assert [len(u.jobs) for u in units] == [1, 1, 1]
+
+
+def test_fill_halves_the_largest_population_until_each_process_has_one() -> None:
+    jobs = [_job(i, f"seed={i}") for i in range(6)] + [_job(6, "algo.dropout=0.5")]
+    units = plan(jobs, max_members=64, memory_budget_gb=None)
+    assert [len(u.jobs) for u in units] == [6, 1]
+    sizes = [[j.idx for j in u.jobs] for u in fill(units, 2)]
+    assert sizes == [[0, 1, 2], [3, 4, 5], [6]]  # halves in place; the solo job stays
+    assert [len(u.jobs) for u in fill(units, 4)] == [3, 3, 1]  # halves of 3 would be solo
+    assert fill(units, 1) == units
+    eight = plan([_job(i, f"seed={i}") for i in range(8)], 64, None)
+    assert [len(u.jobs) for u in fill(eight, 4)] == [2, 2, 2, 2]
+    assert all(u.solo_reason is None for u in fill(eight, 4))
 
 
 def test_a_diverging_member_fails_its_job_and_the_others_finish(tmp_path: Path) -> None:

@@ -11,9 +11,12 @@ The launcher (``hydra_plugins/egac_population_launcher``) hands every job of a m
    :data:`egac.population.trainer.MEMBER_KEYS`) into populations of at most
    ``max_members`` members, split further to fit ``memory_budget_gb``
    (:func:`member_bytes`);
-3. trains each population in this process (:func:`egac.population.train_population`), one
-   after another; a group of one job, and a job whose learner or settings a population does
-   not train (:func:`why_solo`), runs as a solo job (:func:`hydra.core.utils.run_job`).
+3. trains each population (:func:`egac.population.train_population`): one after another in
+   this process, or, with ``processes`` > 1, side by side in that many worker processes
+   (:func:`fill` first splits the populations until each worker has one); a group of one
+   job, and a job whose learner or settings a population does not train
+   (:func:`why_solo`), runs as a solo job (:func:`hydra.core.utils.run_job`) in this
+   process.
 
 Every member writes its own run dir exactly as a solo job of the sweep would, so
 ``egac.analysis.load``, TensorBoard and ``egac.evaluate`` read a population sweep as they
@@ -27,9 +30,11 @@ import copy
 import itertools
 import json
 import logging
+import multiprocessing
 import os
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -177,6 +182,25 @@ def plan(jobs: Sequence[Job], max_members: int, memory_budget_gb: float | None) 
             out.append(Unit(chunk, solo_reason="a population of one is a solo run"
                             if len(chunk) == 1 else None))
     return out
+
+
+def fill(units: list[Unit], processes: int) -> list[Unit]:
+    """Split populations into halves, the largest first, until there are ``processes`` of
+    them to train side by side (or none has two members left), each half in the place of
+    the population it came from. A population of K members in one process runs its update
+    on all K at once whatever its threads; two of K/2 on one thread each keep two cores
+    busier (``benchmarks/RESULTS.md``, "Population training")."""
+    out = list(units)
+    while True:
+        pops = [i for i, u in enumerate(out) if u.solo_reason is None]
+        if len(pops) >= processes:
+            return out
+        i = max(pops, key=lambda i: len(out[i].jobs), default=None)
+        if i is None or len(out[i].jobs) < 4:  # halves of one member would run solo
+            return out
+        jobs = out[i].jobs
+        half = -(-len(jobs) // 2)
+        out[i:i + 1] = [Unit(jobs[:half]), Unit(jobs[half:])]
 
 
 # ---------------------------------------------------------------------- preparing jobs
@@ -333,40 +357,78 @@ def train_unit(unit: Unit, impl: str, threads: int) -> list[JobReturn]:
     return out
 
 
+def _train_unit_in_worker(jobs: list[Job], impl: str, threads: int) -> list[JobReturn]:
+    """:func:`train_unit` in a worker process (``processes`` > 1), its console lines on the
+    launcher's stderr."""
+    _console_logging(jobs[0].config)
+    return train_unit(Unit(jobs), impl, threads)
+
+
 def launch(hydra_context: HydraContext, config: DictConfig, task_function: TaskFunction,
            job_overrides: Sequence[Sequence[str]], initial_job_idx: int, *, impl: str,
            max_members: int, memory_budget_gb: float | None, threads: int,
-           run_solo: Callable[..., JobReturn] = run_job) -> list[JobReturn]:
+           processes: int = 1, run_solo: Callable[..., JobReturn] = run_job
+           ) -> list[JobReturn]:
     """Run the sweep's jobs as populations (module doc); one :class:`JobReturn` per job, in
-    the order of ``job_overrides``."""
+    the order of ``job_overrides``. ``processes``: populations trained side by side (0:
+    one per usable core), each with ``threads`` torch threads (0: one process takes
+    $OMP_NUM_THREADS, else the usable cores; several share the usable cores out)."""
     configure_log(config.hydra.hydra_logging, config.hydra.verbose)
     sweep_dir = Path(str(config.hydra.sweep.dir))
     sweep_dir.mkdir(parents=True, exist_ok=True)
-    threads = resolve_threads(threads)
+    usable = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+              else os.cpu_count() or 1)
+    processes = processes or usable
+    threads = threads or (resolve_threads(0) if processes == 1 else max(1, usable // processes))
     jobs = [compose_job(hydra_context, config, overrides, initial_job_idx + i)
             for i, overrides in enumerate(job_overrides)]
     _console_logging(jobs[0].config)
     for job in jobs:
         prepare(job)
     units = plan(jobs, max_members, memory_budget_gb)
+    if processes > 1:
+        units = fill(units, processes)
     log.info("population launcher: %d jobs in %d units, sweep dir %s", len(jobs),
              len(units), sweep_dir)
     returns: dict[int, JobReturn] = {
         job.idx: _job_return(job, job.error, failed=True) for job in jobs
         if job.error is not None}
-    for n, unit in enumerate(units):
-        if unit.solo_reason is not None:
-            job = unit.jobs[0]
-            log.info("unit %d/%d: job %d runs solo (%s)", n + 1, len(units), job.idx,
-                     unit.solo_reason)
-            returns[job.idx] = run_solo(hydra_context=hydra_context, config=job.config,
-                                        task_function=task_function,
-                                        job_dir_key="hydra.sweep.dir",
-                                        job_subdir_key="hydra.sweep.subdir")
-            _console_logging(jobs[0].config)  # run_job left its job's log file attached
-            continue
-        log.info("unit %d/%d: jobs %s as one population", n + 1, len(units),
-                 ", ".join(str(j.idx) for j in unit.jobs))
-        for job, ret in zip(unit.jobs, train_unit(unit, impl, threads), strict=True):
-            returns[job.idx] = ret
+    pops = [u for u in units if u.solo_reason is None]
+    solos = [u for u in units if u.solo_reason is not None]
+    pool = None
+    futures: list[tuple[Unit, Future[list[JobReturn]]]] = []
+    if processes > 1 and len(pops) > 1:
+        # The solo jobs run here meanwhile, so they take one of the processes.
+        workers = min(len(pops), max(1, processes - bool(solos)))
+        log.info("%d populations side by side in %d worker processes, %d torch thread%s "
+                 "each", len(pops), workers, threads, "s" * (threads > 1))
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        for n, unit in enumerate(units):  # the workers' populations first, then the rest here
+            if pool is not None and unit.solo_reason is None:
+                log.info("unit %d/%d: jobs %s as one population (in a worker)", n + 1,
+                         len(units), ", ".join(str(j.idx) for j in unit.jobs))
+                futures.append((unit, pool.submit(_train_unit_in_worker, unit.jobs, impl,
+                                                  threads)))
+        for n, unit in enumerate(units):
+            if unit.solo_reason is not None:
+                job = unit.jobs[0]
+                log.info("unit %d/%d: job %d runs solo (%s)", n + 1, len(units), job.idx,
+                         unit.solo_reason)
+                returns[job.idx] = run_solo(hydra_context=hydra_context, config=job.config,
+                                            task_function=task_function,
+                                            job_dir_key="hydra.sweep.dir",
+                                            job_subdir_key="hydra.sweep.subdir")
+                _console_logging(jobs[0].config)  # run_job left its job's log file attached
+            elif pool is None:
+                log.info("unit %d/%d: jobs %s as one population", n + 1, len(units),
+                         ", ".join(str(j.idx) for j in unit.jobs))
+                for job, ret in zip(unit.jobs, train_unit(unit, impl, threads), strict=True):
+                    returns[job.idx] = ret
+        for unit, future in futures:
+            for job, ret in zip(unit.jobs, future.result(), strict=True):
+                returns[job.idx] = ret
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     return [returns[initial_job_idx + i] for i in range(len(job_overrides))]

@@ -31,7 +31,11 @@ class PopulationLauncherConf:
     """Split a group into populations whose replay buffers and network states fit this many
     GB (null: no limit but ``max_members``)."""
     threads: int = 0
-    """torch intra-op threads of a population (0: $OMP_NUM_THREADS, else all usable cores)."""
+    """torch intra-op threads of a population (0: $OMP_NUM_THREADS, else all usable cores,
+    shared out among the ``processes``)."""
+    processes: int = 1
+    """Populations trained side by side, each in a worker process (0: one per usable core);
+    a sweep with fewer populations than processes has its largest split in halves."""
     impl: str = "bmm"
     """The batched update: ``bmm`` (stacked weights, batched products) or ``vmap``
     (torch.func over the solo networks); see egac/population/learner.py."""
@@ -43,7 +47,7 @@ ConfigStore.instance().store(group="hydra/launcher", name="population",
 
 class PopulationLauncher(Launcher):
     def __init__(self, max_members: int = 64, memory_budget_gb: float | None = None,
-                 threads: int = 0, impl: str = "bmm") -> None:
+                 threads: int = 0, impl: str = "bmm", processes: int = 1) -> None:
         if max_members < 1:
             raise ValueError(f"hydra.launcher.max_members: must be >= 1, got {max_members}")
         if memory_budget_gb is not None and not memory_budget_gb > 0:
@@ -51,11 +55,13 @@ class PopulationLauncher(Launcher):
                              f"{memory_budget_gb}")
         if threads < 0:
             raise ValueError(f"hydra.launcher.threads: must be >= 0, got {threads}")
+        if processes < 0:
+            raise ValueError(f"hydra.launcher.processes: must be >= 0, got {processes}")
         if impl not in ("bmm", "vmap"):
             raise ValueError(f"hydra.launcher.impl: must be bmm or vmap, got {impl!r}")
         self.options: dict[str, Any] = dict(max_members=max_members,
                                             memory_budget_gb=memory_budget_gb,
-                                            threads=threads, impl=impl)
+                                            threads=threads, impl=impl, processes=processes)
         self.config: Optional[DictConfig] = None  # noqa: UP045
         self.task_function: Optional[TaskFunction] = None  # noqa: UP045
         self.hydra_context: Optional[HydraContext] = None  # noqa: UP045
