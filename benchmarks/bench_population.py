@@ -13,10 +13,14 @@ For each learner and K, in a fresh interpreter:
   writes θ'; the gradient is written once: 44 bytes per float32 parameter) at the
   bandwidth of an in-place ``lerp_`` over 64 MB measured in the same process.
 - ``member-steps/s``: the population's training loop (act, env step, buffer, one update
-  per member per env step) in steady state, K × env steps per second.
+  per member per env step) in steady state, K × env steps per second; with
+  ``--side-by-side N``, N such populations run at once in their own processes (as
+  ``hydra.launcher.processes=N`` trains them) and the row sums their member-steps/s
+  (``procs`` N; the update columns are their means).
 
     python benchmarks/bench_population.py [--algos ddpg,sac,egac] [--ks 1 4 16 64]
-        [--compile] [--precisions fp32,bf16] [--threads 1] [--device cpu|cuda] [--json FILE]
+        [--compile] [--precisions fp32,bf16] [--threads 1] [--side-by-side 1]
+        [--device cpu|cuda] [--json FILE]
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -101,7 +106,8 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
     cfg = compose_config(_overrides(spec))
     a = cfg.algo
     cfgs = [dataclasses.replace(cfg, seed=s) for s in range(k)]
-    rec: dict[str, Any] = {**spec, "torch": torch.__version__, "threads": spec["threads"]}
+    rec: dict[str, Any] = {**spec, "torch": torch.__version__, "threads": spec["threads"],
+                           "processes": 1}
 
     # -- the update alone
     device = torch.device(spec.get("device", "cpu"))
@@ -151,7 +157,23 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
     return rec
 
 
-HEAD = (("algo", "algo", "s"), ("K", "K", "d"), ("impl", "impl", "s"),
+def side_by_side(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """One row for populations measured at once in their own processes: member-steps/s
+    summed (each one's kept), the other timings averaged; an error if any has one."""
+    errors = [r["error"] for r in records if "error" in r]
+    if errors:
+        return {**records[0], "processes": len(records), "error": "; ".join(errors)}
+    out: dict[str, Any] = {**records[0], "processes": len(records)}
+    for key, v in records[0].items():
+        if isinstance(v, float):
+            out[key] = statistics.fmean(r[key] for r in records)
+    out["member_steps_per_s_each"] = [r["member_steps_per_s"] for r in records]
+    out["member_steps_per_s"] = sum(out["member_steps_per_s_each"])
+    return out
+
+
+HEAD = (("algo", "algo", "s"), ("K", "K", "d"), ("processes", "procs", "d"),
+        ("threads", "threads", "d"), ("impl", "impl", "s"),
         ("precision", "prec", "s"), ("compile", "compiled", "s"),
         ("member_steps_per_s", "member-steps/s", ".1f"),
         ("update_ms_per_member", "update ms/member", ".2f"),
@@ -181,6 +203,8 @@ def main() -> None:
     p.add_argument("--precisions", default="fp32")
     p.add_argument("--compile", action="store_true", help="torch.compile the updates")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--side-by-side", type=int, default=1, metavar="N",
+                   help="run N copies of each population at once, one process each")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--updates", type=int, default=10, help="updates per timed chunk")
     p.add_argument("--loop-warmup", type=int, default=50)
@@ -210,7 +234,11 @@ def main() -> None:
                             "device": args.device,
                             "updates": args.updates, "loop_warmup": args.loop_warmup,
                             "loop_steps": args.loop_steps}
-                    rec = profiling.run_isolated(__file__, spec, args.timeout, dict(spec))
+                    with ThreadPoolExecutor(args.side_by_side) as pool:
+                        recs = list(pool.map(
+                            lambda s: profiling.run_isolated(__file__, s, args.timeout, dict(s)),
+                            [spec] * args.side_by_side))
+                    rec = side_by_side(recs)
                     records.append(rec)
                     print(table([rec]).splitlines()[-1], flush=True)
     print(table(records))

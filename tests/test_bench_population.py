@@ -42,3 +42,16 @@ def test_a_sac_population_record_counts_its_twin_critics_and_temperature() -> No
     actor = 9 * 16 + 16 + 16 * 16 + 16 + 2 * (16 * 3 + 3)
     critic = (9 * 16 + 16) + (3 * 16 + 16) + (32 * 16 + 16) + (16 * 1 + 1)
     assert rec["params_per_member"] == actor + 2 * critic + 1
+
+
+def test_populations_side_by_side_sum_their_member_steps_and_average_the_rest() -> None:
+    bench = load_benchmark("bench_population")
+    a = {"algo": "egac", "K": 8, "member_steps_per_s": 100.0, "update_ms_per_member": 6.0,
+         "processes": 1}
+    b = {**a, "member_steps_per_s": 80.0, "update_ms_per_member": 7.0}
+    row = bench.side_by_side([a, b])
+    assert row["processes"] == 2 and row["K"] == 8
+    assert row["member_steps_per_s"] == 180.0 and row["member_steps_per_s_each"] == [100.0, 80.0]
+    assert row["update_ms_per_member"] == 6.5
+    assert "error" in bench.side_by_side([a, {**b, "error": "timed out after 9 s"}])
+    assert bench.side_by_side([a]) == {**a, "member_steps_per_s_each": [100.0]}
