@@ -45,6 +45,7 @@ from hydra.core.utils import JobReturn, JobStatus, configure_log, filter_overrid
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
+from egac import provenance
 from egac.checkpoint import CheckpointError, checkpoints_newest_first
 from egac.checks import ConfigError
 from egac.config import Config, resolve_threads, to_primitive, validate
@@ -376,8 +377,7 @@ def launch(hydra_context: HydraContext, config: DictConfig, task_function: TaskF
     configure_log(config.hydra.hydra_logging, config.hydra.verbose)
     sweep_dir = Path(str(config.hydra.sweep.dir))
     sweep_dir.mkdir(parents=True, exist_ok=True)
-    usable = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-              else os.cpu_count() or 1)
+    usable = provenance.usable_cores()
     processes = processes or usable
     threads = threads or (resolve_threads(0) if processes == 1 else max(1, usable // processes))
     jobs = [compose_job(hydra_context, config, overrides, initial_job_idx + i)
