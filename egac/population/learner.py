@@ -25,9 +25,12 @@ one computation over the stacked tensors, with the learners' own loss functions
 
 - ``"vmap"``: :func:`torch.func.vmap` of the member's gradient step over ``functional_call``
   of the solo networks: every member computes what its solo learner computes;
-- ``"bmm"``: the networks' own forward with every ``nn.Linear`` replaced by a batched
-  product over stacked weights (:class:`StackedLinear`, ``torch.baddbmm``), the losses
-  summed over members (their gradients are independent).
+- ``"bmm"``: batched products over stacked weights (``torch.baddbmm``), with the
+  gradients of Eq. 7 and Eq. 8-9 written out by hand (egac/population/backprop.py:
+  each weight's gradient in the weights' own layout, which autograd's is not, so Adam
+  reads it in one linear pass; the Eg-ac blend differentiated by ``torch.func.vjp``);
+  the TD targets through the networks' own forward with every ``nn.Linear`` a
+  :class:`StackedLinear`.
 
 What stays per member in Python: the draws from member generators (a generator is one
 stream) — batch indices (egac/population/buffer.py), exploration noise and Eg-ac's η and
@@ -65,6 +68,7 @@ from egac.algos.td3 import compute_loss_pi, compute_loss_q, compute_q_target
 from egac.buffer import Batch
 from egac.checks import ConfigError
 from egac.config import Config, make_learner
+from egac.population import backprop
 from egac.sim.obs import arm_position
 
 POPULATION_ALGOS = ("ddpg", "egac", "sac", "td3")
@@ -254,6 +258,10 @@ class PopulationLearner:
         if impl == "bmm":
             self.stacked = {n: stacked_module(m, k) for n, m in self.nets.items()}
             self.stacked_targets = {n: stacked_module(m, k) for n, m in self.target_nets.items()}
+            # The online networks' gradients, written out (egac/population/backprop.py).
+            self._actor_spec = backprop.ActorSpec.of(first.actor, self.param_names["actor"])
+            self._critic_spec = backprop.CriticSpec.of(first.critic, self.param_names["critic"])
+            self._dt = torch.bfloat16 if self.precision == "bf16" else torch.float32
         self.lr_host = {"actor": [c.algo.lr_actor for c in cfgs],
                         "critic": [c.algo.lr_critic for c in cfgs]}
         self.tau_host = [c.algo.tau for c in cfgs]
@@ -391,46 +399,37 @@ class PopulationLearner:
     def _critic_grads(self, pc: list[Tensor], pat: list[Tensor], pct: list[Tensor],
                       batch: Batch) -> tuple[list[Tensor], Tensor]:
         """∇ of Eq. 7 (TD target Eq. 6) for every member, and its ``(K,)`` values."""
+        if self.impl == "bmm":
+            # Eq. 6 for all members, then the hand-written gradient of Eq. 7 (backprop.py).
+            with torch.no_grad():
+                y = compute_q_target(self._fn("actor", pat, True), self._fn("critic", pct, True),
+                                     batch, self.gamma.unsqueeze(-1))
+            return backprop.critic_grads(self._critic_spec, pc, batch.obs, batch.action, y,
+                                         self._dt)
+
         def member(pc, pat, pct, obs, action, reward, next_obs, terminated, gamma):
             b = Batch(obs, action, reward, next_obs, terminated)
             y = compute_q_target(self._fn("actor", pat, True), self._fn("critic", pct, True),
-                                 b, gamma.unsqueeze(-1) if self.impl == "bmm" else gamma)
-            if self.impl == "vmap":
-                return grad_and_value(lambda p: compute_loss_q(self._fn("critic", p), b, y))(pc)
+                                 b, gamma)
+            return grad_and_value(lambda p: compute_loss_q(self._fn("critic", p), b, y))(pc)
 
-            def total(p):
-                q = self._fn("critic", p)(b.obs, b.action)
-                # Eq. 7 member by member; the members' sum has each member's gradient.
-                losses = (q - y).pow(2).mean(-1)
-                return losses.sum(), losses.detach()
-            grads, (_, losses) = grad_and_value(total, has_aux=True)(pc)
-            return grads, losses
-
-        args = (pc, pat, pct, *_fields(batch), self.gamma)
-        return vmap(member)(*args) if self.impl == "vmap" else member(*args)
+        return vmap(member)(pc, pat, pct, *_fields(batch), self.gamma)
 
     def _actor_grads(self, pa: list[Tensor], pc: list[Tensor], obs: Tensor,
                      tin: tuple[Tensor, ...]) -> tuple[list[Tensor], Tensor]:
         """∇ of Eq. 8-9 for every member (through the guide's blend where it is on)."""
+        if self.impl == "bmm":
+            # The hand-written gradient of Eq. 8-9 (backprop.py), through the blend's vjp.
+            transform = (lambda mu: self._masked_blend(obs, mu, *tin)) if tin else None
+            return backprop.actor_grads(self._actor_spec, self._critic_spec, pa, pc, obs,
+                                        transform, self._dt)
         transform = self._masked_blend if tin else None
 
         def member(pa, pc, obs, *tin):
-            critic = self._fn("critic", pc)
-            if self.impl == "vmap":
-                return grad_and_value(lambda p: compute_loss_pi(
-                    self._fn("actor", p), critic, obs, transform, tin or None))(pa)
+            return grad_and_value(lambda p: compute_loss_pi(
+                self._fn("actor", p), self._fn("critic", pc), obs, transform, tin or None))(pa)
 
-            def total(p):
-                action = self._fn("actor", p)(obs)
-                if transform is not None:
-                    action = transform(obs, action, *tin)
-                losses = -critic(obs, action).mean(-1)  # Eq. 8-9 member by member
-                return losses.sum(), losses.detach()
-            grads, (_, losses) = grad_and_value(total, has_aux=True)(pa)
-            return grads, losses
-
-        args = (pa, pc, obs, *tin)
-        return vmap(member)(*args) if self.impl == "vmap" else member(*args)
+        return vmap(member)(pa, pc, obs, *tin)
 
     def _masked_blend(self, obs: Tensor, mu: Tensor, a_e: Tensor, eta: Tensor,
                       on: Tensor) -> Tensor:
