@@ -15,9 +15,13 @@ real ``python -m egac.train -m`` multirun per launcher. Printed and written (``-
   of the budget; population / solo as a ratio of IQMs with a 95% stratified-bootstrap
   interval (egac.analysis), which should contain 1.
 
-    python benchmarks/bench_sweep.py [--runs 16] [--steps 20000] [--launchers local,population]
-        [--processes 1] [--out runs/bench_sweep] [--json benchmarks/results_sweep_cpu.json]
-        [--extra "..."]
+A launcher may carry a precision, ``population:bf16`` (``algo.precision=bf16`` for its
+runs, written to ``<out>/population_bf16``): each sweep that is not ``local`` is compared
+with the ``local`` one, whose precision is the baseline (fp32 unless it says otherwise).
+
+    python benchmarks/bench_sweep.py [--runs 16] [--steps 20000]
+        [--launchers local,population,population:bf16] [--processes 1]
+        [--out runs/bench_sweep] [--json benchmarks/results_sweep_cpu.json] [--extra "..."]
 """
 
 from __future__ import annotations
@@ -65,6 +69,21 @@ def sweep_command(launcher: str, runs: int, steps: int, out: Path, extra: list[s
             f"hydra.launcher.threads={max(1, cores() // processes)}"]
 
 
+LAUNCHERS = ("local", "population")
+PRECISIONS = ("fp32", "bf16")
+
+
+def parse_launcher(spec: str) -> tuple[str, str, str]:
+    """``local``, ``population``, either with ``:bf16`` -> (launcher, precision, the sweep's
+    name: its directory under ``--out`` and its label)."""
+    launcher, _, precision = spec.partition(":")
+    precision = precision or "fp32"
+    if launcher not in LAUNCHERS or precision not in PRECISIONS:
+        raise SystemExit(f"--launchers: {spec!r} is not one of {', '.join(LAUNCHERS)}, "
+                         f"optionally with :{' or :'.join(PRECISIONS)}")
+    return launcher, precision, launcher if precision == "fp32" else f"{launcher}_{precision}"
+
+
 def floor_s(runs: int, steps: int, extra: list[str]) -> dict[str, float]:
     """The sweep's floor (module doc), from rates measured now on all cores."""
     cfg = compose_config(["+algo=egac", f"train.total_steps={steps}", *extra])
@@ -93,11 +112,14 @@ def agreement(dirs: dict[str, Path], threshold: float) -> dict[str, Any]:
             analysis.final_returns(data)[["run", "final_return"]], on="run")
         tables.append(t.assign(algo=launcher))
     per_run = pd.concat(tables, ignore_index=True)
-    if set(dirs) != {"local", "population"}:
-        return {"per_run": per_run.to_dict("records")}
-    out = {"per_run": per_run.to_dict("records")}
-    for value in ("steps", "final_return"):
-        out[value] = analysis.ratio(per_run, "population", "local", value)
+    out: dict[str, Any] = {"per_run": per_run.to_dict("records")}
+    if "local" not in dirs:
+        return out
+    for name in dirs:
+        if name == "local":
+            continue
+        out[name] = {value: analysis.ratio(per_run, name, "local", value)
+                     for value in ("steps", "final_return")}
     return out
 
 
@@ -126,34 +148,45 @@ def main() -> None:
         "torch": torch.__version__, "runs": args.runs, "steps": args.steps,
         "extra": args.extra, "processes": args.processes, "wall_s": {}}
     dirs = {}
+    precisions = {}
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
-    for launcher in args.launchers.split(","):
-        out = (args.out if args.out.is_absolute() else ROOT / args.out) / launcher
-        dirs[launcher] = out
+    for spec in args.launchers.split(","):
+        launcher, precision, name = parse_launcher(spec)
+        out = (args.out if args.out.is_absolute() else ROOT / args.out) / name
+        dirs[name], precisions[name] = out, precision
         if args.analyse_only:
             continue
-        cmd = sweep_command(launcher, args.runs, args.steps, out, args.extra, args.processes)
+        extra = [*args.extra, *([f"algo.precision={precision}"] if precision != "fp32" else [])]
+        cmd = sweep_command(launcher, args.runs, args.steps, out, extra, args.processes)
         print("$", shlex.join(cmd), flush=True)
         t0 = time.perf_counter()
         rc = subprocess.run(cmd, env=env, cwd=ROOT).returncode
-        record["wall_s"][launcher] = time.perf_counter() - t0
-        print(f"{launcher}: exit {rc}, {record['wall_s'][launcher]:.0f} s", flush=True)
+        record["wall_s"][name] = time.perf_counter() - t0
+        print(f"{name}: exit {rc}, {record['wall_s'][name]:.0f} s", flush=True)
         if rc != 0:
-            raise SystemExit(f"{launcher} sweep failed (exit {rc})")
-    record.update(floor_s(args.runs, args.steps, args.extra))
+            raise SystemExit(f"{name} sweep failed (exit {rc})")
+    record["precision"] = precisions
+    record["floor"] = {p: floor_s(args.runs, args.steps,
+                                  [*args.extra, *([f"algo.precision={p}"] if p != "fp32" else [])])
+                       for p in sorted(set(precisions.values()))}
+    record.update(record["floor"][precisions.get("local", "fp32")]
+                  if precisions.get("local", "fp32") in record["floor"]
+                  else next(iter(record["floor"].values())))
     record["agreement"] = agreement(dirs, args.threshold)
     w = record["wall_s"]
     print(f"\nsweep: {args.runs} Eg-ac runs × N = {args.steps}, {cores()} cores")
-    for launcher, s in w.items():
-        print(f"  {launcher:<11} {s:8.0f} s  ({s / record['floor_s']:.1f}× the floor)")
-    print(f"  floor       {record['floor_s']:8.0f} s")
-    if {"local", "population"} <= set(w):
-        record["speedup"] = w["local"] / w["population"]
-        print(f"  population is {record['speedup']:.2f}× faster than joblib")
-    for value in ("steps", "final_return"):
-        r = record["agreement"].get(value)
-        if r:
-            print(f"  {value}: population / solo = {r['ratio']:.3f} "
+    for name, sec in w.items():
+        fl = record["floor"][precisions[name]]["floor_s"]
+        print(f"  {name:<16} {sec:8.0f} s  ({sec / fl:.1f}× its {precisions[name]} floor)")
+    for p, fl in record["floor"].items():
+        print(f"  floor {p:<10} {fl['floor_s']:8.0f} s")
+    record["speedup"] = {name: w["local"] / sec for name, sec in w.items()
+                         if name != "local" and "local" in w}
+    for name, x in record["speedup"].items():
+        print(f"  {name} is {x:.2f}× faster than joblib")
+    for name in dirs:
+        for value, r in record["agreement"].get(name, {}).items():
+            print(f"  {value}: {name} / local = {r['ratio']:.3f} "
                   f"[{r['ci_low']:.3f}, {r['ci_high']:.3f}] (95% bootstrap)")
     if args.json:
         args.json.write_text(json.dumps(record, indent=1, default=str))
@@ -164,20 +197,28 @@ def markdown(record: dict[str, Any]) -> str:
     """The RESULTS.md rows of one measurement."""
     lines = [f"Command: `{record['command']}` — {record['date']}, commit {record['commit']}, "
              f"{record['machine']}, torch {record['torch']}.", "",
-             "| launcher | wall time | × floor | steps to threshold (IQM) "
-             "| final-10% return (IQM) |",
-             "|---|---:|---:|---:|---:|"]
+             "| sweep | precision | wall time | × joblib | × its floor | steps to threshold "
+             "(IQM) | final-10% return (IQM) |",
+             "|---|---|---:|---:|---:|---:|---:|"]
     per_run = pd.DataFrame(record["agreement"]["per_run"])
-    for launcher, wall in record["wall_s"].items():
-        g = per_run[per_run["algo"] == launcher]
-        lines.append(f"| {launcher} | {wall / 60:.1f} min | {wall / record['floor_s']:.1f} | "
+    precisions = record.get("precision", {})
+    floors = record.get("floor", {"fp32": {"floor_s": record["floor_s"]}})
+    for name, wall in record["wall_s"].items():
+        g = per_run[per_run["algo"] == name]
+        p = precisions.get(name, "fp32")
+        speed = record["speedup"].get(name) if isinstance(record.get("speedup"), dict) else None
+        lines.append(f"| {name} | {p} | {wall / 60:.1f} min | "
+                     f"{'' if speed is None else f'{speed:.2f}'} | "
+                     f"{wall / floors[p]['floor_s']:.1f} | "
                      f"{analysis.iqm(g['steps']):,.0f} ({int(g['censored'].sum())} censored) | "
                      f"{analysis.iqm(g['final_return']):.2f} |")
-    lines.append(f"| floor | {record['floor_s'] / 60:.1f} min | 1 | | |")
-    for value in ("steps", "final_return"):
-        r = record["agreement"].get(value)
-        if r:
-            lines.append(f"\npopulation / joblib, {value}: {r['ratio']:.3f} "
+    for p, fl in floors.items():
+        lines.append(f"| floor | {p} | {fl['floor_s'] / 60:.1f} min | | 1 | | |")
+    for name, ratios in record["agreement"].items():
+        if name == "per_run":
+            continue
+        for value, r in ratios.items():
+            lines.append(f"\n{name} / local (joblib), {value}: {r['ratio']:.3f} "
                          f"[{r['ci_low']:.3f}, {r['ci_high']:.3f}] (95% stratified bootstrap, "
                          f"{r['runs_numerator']} + {r['runs_denominator']} runs)")
     return "\n".join(lines)
