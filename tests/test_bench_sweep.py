@@ -1,0 +1,32 @@
+"""bench_sweep's launcher specs and the sweep commands they make (behaviour only: the
+sweeps themselves run in benchmarks/, their times are never asserted)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from conftest import load_benchmark
+
+
+def test_a_launcher_spec_names_its_launcher_precision_and_directory() -> None:
+    bench = load_benchmark("bench_sweep")
+    assert bench.parse_launcher("local") == ("local", "fp32", "local")
+    assert bench.parse_launcher("population") == ("population", "fp32", "population")
+    assert bench.parse_launcher("population:bf16") == ("population", "bf16", "population_bf16")
+    for bad in ("slurm", "population:fp16", "ray_local:bf16"):
+        with pytest.raises(SystemExit, match="--launchers"):
+            bench.parse_launcher(bad)
+
+
+def test_the_population_command_shares_the_cores_among_its_processes() -> None:
+    bench = load_benchmark("bench_sweep")
+    cmd = bench.sweep_command("population", 16, 20_000, Path("out"), ["algo.precision=bf16"],
+                              processes=2)
+    assert "hydra/launcher=population" in cmd and "hydra.launcher.processes=2" in cmd
+    assert "algo.precision=bf16" in cmd and "seed=range(16)" in cmd
+    threads = next(c for c in cmd if c.startswith("hydra.launcher.threads="))
+    assert int(threads.split("=")[1]) == max(1, bench.cores() // 2)
+    local = bench.sweep_command("local", 16, 20_000, Path("out"), [])
+    assert "hydra/launcher=local" in local
+    assert f"hydra.launcher.n_jobs={min(bench.cores(), 16)}" in local
