@@ -1,6 +1,7 @@
 """The population update's hand-written gradients (egac/population/backprop.py) against
-autograd's on the same stacked networks: the critic's (Eq. 7) and the actor's through the
-Eg-ac blend (Eq. 8-9), with and without the critic's bound, with empty critic branches."""
+autograd's on the same stacked networks, bit for bit: the critic's (Eq. 7) and the actor's
+through the Eg-ac blend (Eq. 8-9), with and without the critic's bound, with empty critic
+branches."""
 
 from __future__ import annotations
 
@@ -76,7 +77,7 @@ def test_hand_written_critic_gradients_equal_autograds(variant: str) -> None:
     for name, g, w in zip(pop.param_names["critic"], got, want, strict=True):
         assert g.shape == w.shape and g.is_contiguous(), name
         assert w.abs().max() > 0, name  # a gradient that is there to compare
-        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-7, msg=name)
+        torch.testing.assert_close(g, w, rtol=0, atol=0, msg=name)
 
 
 @pytest.mark.parametrize("variant", ["branches", "unbounded", "raw_action"])
@@ -103,4 +104,4 @@ def test_hand_written_actor_gradients_equal_autograds(variant: str, guided: bool
     for name, g, w in zip(pop.param_names["actor"], got, want, strict=True):
         assert g.shape == w.shape and g.is_contiguous(), name
         assert w.abs().max() > 0, name
-        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-7, msg=name)
+        torch.testing.assert_close(g, w, rtol=0, atol=0, msg=name)

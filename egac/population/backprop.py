@@ -11,14 +11,16 @@ goes"). Here the backward of each layer is written as the products it is:
   ∂b = Σ_batch g, ∂x = g W;
 - ReLU: ``threshold_backward`` of the layer's output (the formula autograd uses);
 - the critic's concatenation: the input gradient split at the state branch's width;
-- the bounds: Q = q_b·tanh(q / q_b) and μ = b·tanh(z), through 1 − tanh².
+- the bounds: Q = q_b·tanh(q / q_b) and μ = b·tanh(z), through ``tanh_backward``.
 
 Only what the update needs is computed: the critic step differentiates Eq. 7 with respect
 to the critic's weights; the actor step (Eq. 8-9) differentiates −Q(s, a) with respect to
 the action alone (the critic is held, so its state branch is only run forward), carries that
 through the Eg-ac blend μ(s) ⊕ E(s) with :func:`torch.func.vjp` (the blend's IK / FK is the
-one part not written out here), then through the actor. The gradients equal autograd's on
-the same stacked forward to float32 rounding (tests/test_population_backprop.py).
+one part not written out here), then through the actor. Each step is the kernel autograd
+runs for it, in autograd's order, so the gradients are autograd's on the same stacked
+forward bit for bit on CPU (tests/test_population_backprop.py; tests/test_guided.py's
+recorded Eg-ac population, trained before this module existed, is reproduced exactly).
 
 ``algo.precision=bf16``: the weights are cast to bfloat16 once per pass, products and
 activations run in bfloat16 (as under autocast), the network outputs, the loss and every
@@ -162,7 +164,8 @@ def _critic_backward(spec: CriticSpec, tapes: CriticTape, t: Tensor | None, g_q:
     wanted, and then the gradient at the action input is returned, else None)."""
     ts, ta, tj, th, width = tapes
     if t is not None:
-        g_q = g_q * (1.0 - t * t)  # d[q_b tanh(q / q_b)]/dq
+        # d[q_b tanh(q / q_b)]/dq with autograd's own kernels and order (the same bits).
+        g_q = torch.ops.aten.tanh_backward(g_q * spec.q_bound, t) / spec.q_bound
     g = _backward(th, [spec.head], g_q.unsqueeze(-1).to(dt), grads, True)
     g = _backward(tj, spec.joint, g, grads, True)
     assert g is not None
@@ -213,7 +216,7 @@ def actor_grads(actor: ActorSpec, critic: CriticSpec, pa: Sequence[Tensor],
     g_a = _critic_backward(critic, tapes, tq, g_q, dt, None)
     assert g_a is not None
     g_mu = g_a if pullback is None else pullback(g_a)[0]
-    g_z = (g_mu * actor.bound) * (1.0 - t * t)
+    g_z = torch.ops.aten.tanh_backward(g_mu * actor.bound, t)  # d[b tanh(z)]/dz
     grads: list[Tensor] = [None] * actor.n_params  # type: ignore[list-item]
     n = len(actor.trunk)
     g = _backward(tape[n:], [actor.head], g_z.to(dt), grads, True)
