@@ -166,12 +166,11 @@ def main() -> None:
         if rc != 0:
             raise SystemExit(f"{name} sweep failed (exit {rc})")
     record["precision"] = precisions
+    baseline = precisions.get("local", "fp32")
     record["floor"] = {p: floor_s(args.runs, args.steps,
                                   [*args.extra, *([f"algo.precision={p}"] if p != "fp32" else [])])
-                       for p in sorted(set(precisions.values()))}
-    record.update(record["floor"][precisions.get("local", "fp32")]
-                  if precisions.get("local", "fp32") in record["floor"]
-                  else next(iter(record["floor"].values())))
+                       for p in sorted({baseline, *precisions.values()})}
+    record.update(record["floor"][baseline])
     record["agreement"] = agreement(dirs, args.threshold)
     w = record["wall_s"]
     print(f"\nsweep: {args.runs} Eg-ac runs × N = {args.steps}, {cores()} cores")
@@ -201,12 +200,11 @@ def markdown(record: dict[str, Any]) -> str:
              "(IQM) | final-10% return (IQM) |",
              "|---|---|---:|---:|---:|---:|---:|"]
     per_run = pd.DataFrame(record["agreement"]["per_run"])
-    precisions = record.get("precision", {})
-    floors = record.get("floor", {"fp32": {"floor_s": record["floor_s"]}})
+    floors = record["floor"]
     for name, wall in record["wall_s"].items():
         g = per_run[per_run["algo"] == name]
-        p = precisions.get(name, "fp32")
-        speed = record["speedup"].get(name) if isinstance(record.get("speedup"), dict) else None
+        p = record["precision"][name]
+        speed = record["speedup"].get(name)
         lines.append(f"| {name} | {p} | {wall / 60:.1f} min | "
                      f"{'' if speed is None else f'{speed:.2f}'} | "
                      f"{wall / floors[p]['floor_s']:.1f} | "

@@ -13,7 +13,7 @@ from torch.func import functional_call, grad_and_value
 from egac.algos.td3 import compute_q_target
 from egac.buffer import Batch
 from egac.compose import compose_config
-from egac.population.learner import PopulationLearner, guide_inputs
+from egac.population.learner import PopulationLearner, guide_inputs, stacked_module
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -47,13 +47,18 @@ def _batch(k: int = 3, b: int = 16) -> Batch:
                  (torch.rand(k, b, generator=gen) < 0.2).float())
 
 
+def _stacked(pop: PopulationLearner, net: str, params: list[Tensor]):
+    """Online network ``net`` of all members as a function of ``params``: the networks' own
+    forward with every ``nn.Linear`` batched (what impl=bmm differentiated by autograd)."""
+    p = dict(zip(pop.param_names[net], params, strict=True))
+    module = stacked_module(pop.nets[net], pop.k)
+    return lambda *x: functional_call(module, p, x)
+
+
 def _autograd(pop: PopulationLearner, net: str, loss) -> tuple[list[Tensor], Tensor]:
     """∇ of ``loss(network)`` summed over members by autograd over the stacked module."""
-    names = pop.param_names[net]
-
     def total(ps: list[Tensor]) -> tuple[Tensor, Tensor]:
-        p = dict(zip(names, ps, strict=True))
-        losses = loss(lambda *x: functional_call(pop.stacked[net], p, x))
+        losses = loss(_stacked(pop, net, ps))
         return losses.sum(), losses.detach()
 
     grads, (_, losses) = grad_and_value(total, has_aux=True)(list(pop.params[net]))
@@ -90,7 +95,7 @@ def test_hand_written_actor_gradients_equal_autograds(variant: str, guided: bool
     if guided:
         assert tin[2].tolist() == [True, True, False]
     pc = [p.detach() for p in pop.params["critic"]]
-    critic = pop._fn("critic", pc)
+    critic = _stacked(pop, "critic", pc)
 
     def loss(actor) -> Tensor:
         a = actor(batch.obs)

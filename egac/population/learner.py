@@ -256,9 +256,9 @@ class PopulationLearner:
         self.guides = [d.action_transform for d in self.ddpgs]
         self._blend = self.guides[0]
         if impl == "bmm":
-            self.stacked = {n: stacked_module(m, k) for n, m in self.nets.items()}
+            # Only the TD targets run a stacked module; the online networks' forward and
+            # gradients are written out (egac/population/backprop.py).
             self.stacked_targets = {n: stacked_module(m, k) for n, m in self.target_nets.items()}
-            # The online networks' gradients, written out (egac/population/backprop.py).
             self._actor_spec = backprop.ActorSpec.of(first.actor, self.param_names["actor"])
             self._critic_spec = backprop.CriticSpec.of(first.critic, self.param_names["critic"])
             self._dt = torch.bfloat16 if self.precision == "bf16" else torch.float32
@@ -385,11 +385,13 @@ class PopulationLearner:
 
     # ---------------------------------------------------------------------- learning
     def _fn(self, net: str, params: list[Tensor], target: bool = False) -> Callable[..., Any]:
-        """Network ``net`` of all members as a function of stacked ``params`` (bmm), or of
-        one member's (vmap)."""
+        """Network ``net`` of all members as a function of stacked ``params`` (bmm: the
+        target networks only, the TD target's forward), or of one member's (vmap)."""
         names = self.param_names[net]
         if self.impl == "bmm":
-            module = (self.stacked_targets if target else self.stacked)[net]
+            if not target:
+                raise ValueError("impl=bmm: the online networks run in backprop.py")
+            module = self.stacked_targets[net]
         else:
             module = (self.target_nets if target else self.nets)[net]
         # algo.precision=bf16: the products in bf16, outputs back in float32 (as solo).
@@ -448,7 +450,8 @@ class PopulationLearner:
         b1, b2 = self.betas
         step = self.steps[net]
         step.add_(1 if all(active) else self._mask(active).to(step.dtype))
-        # The fused kernel walks memory linearly: a transposed gradient (bmm's) is copied.
+        # The fused kernel walks memory linearly: autograd's transposed gradients (vmap's)
+        # are copied; bmm's hand-written ones are already contiguous (a no-op here).
         rows = [g.contiguous().unbind(0) for g in grads]
         for k, on in enumerate(active):
             if on:
