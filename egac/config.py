@@ -148,6 +148,11 @@ class Config:
     """torch intra-op threads. The networks are small, so one thread is about as fast as
     several, and parallel sweeps never oversubscribe the cores (with 2 threads on 2 busy
     cores an update measured 10-50x slower). 0: $OMP_NUM_THREADS if set, else all cores."""
+    flush_denormal: bool = False
+    """Flush subnormal floats to zero on the CPU (FTZ/DAZ, on every torch thread;
+    :mod:`egac.numerics`). Faster: training builds up subnormals, which x86 float units
+    compute slowly (a population update measured up to 45% slower). Changes results in
+    their last bits, so it is off by default; benchmarks/RESULTS.md compares learning."""
     resume: str | None = None
     """Checkpoint file, or a run directory / its checkpoints/ (latest step), to continue."""
     train: TrainConfig = field(default_factory=TrainConfig)

@@ -1,0 +1,101 @@
+"""Flush-to-zero: the ``flush_denormal`` setting, on every thread torch computes in.
+
+x86 float units take a slow path (tens to hundreds of cycles) for each subnormal operand
+(|x| < 1.2e-38 in fp32). Values that small build up while a run trains (tiny gradients,
+Adam's second moments of them): a real 8-member population update slowed from 8.1 to
+11.8 ms per member over its first 2 600 steps, and held at 6.7-8.3 ms with flush-to-zero
+(benchmarks/RESULTS.md, "subnormal floats"). ``flush_denormal=true`` sets the CPU's FTZ
+and DAZ modes, so subnormal results and operands count as 0. That changes numbers (a
+value below 1.2e-38 becomes 0), so it is opt-in and a run with it is not bit for bit the
+run without it; RESULTS.md shows whether learning changes.
+
+The mode is a per-thread CPU register. :func:`torch.set_flush_denormal` sets it on the
+calling thread only, and threads copy it from the thread that starts them. torch's
+intra-op threads (OpenMP: the ATen ops', MKL's and the compiled kernels' own) may have
+started already, in a notebook or a reused joblib worker, so :func:`set_flush_denormal`
+also sets it inside one OpenMP parallel region, on each of them, and then checks it on all
+of them with a subnormal probe. On CUDA it changes only host-side arithmetic.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import threading
+from pathlib import Path
+
+import torch
+
+from egac.checks import ConfigError
+
+log = logging.getLogger(__name__)
+
+_GRAIN = 1 << 16
+"""Elements per thread in the probe: above ATen's parallel grain (32 768), so every
+intra-op thread gets a share of it."""
+_OPENMP_NAMES = ("libgomp", "libiomp5", "libomp")
+_lock = threading.Lock()
+
+
+def flushing(threads: int | None = None) -> list[bool]:
+    """Whether each of torch's ``threads`` intra-op threads (default: all of them now)
+    flushes subnormal operands to zero: ``x * 1`` of the smallest subnormal, split across
+    them by ATen's ``parallel_for`` (row i on thread i). The probe is built and read as
+    integer bits: a float conversion or comparison on a flushing thread would see 0."""
+    n = threads or torch.get_num_threads()
+    probe = torch.ones((n, _GRAIN), dtype=torch.int32).view(torch.float32).mul_(1.0)
+    return (probe.view(torch.int32) == 0).all(dim=1).tolist()
+
+
+def _openmp_runtime() -> ctypes.CDLL | None:
+    """The OpenMP runtime this process has loaded (torch's), or None."""
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:  # not Linux
+        return None
+    for line in maps.splitlines():
+        path = line.split()[-1] if "/" in line else ""
+        if any(Path(path).name.startswith(n) for n in _OPENMP_NAMES):
+            lib = ctypes.CDLL(path)  # the loaded one: dlopen returns its handle
+            if hasattr(lib, "GOMP_parallel"):
+                return lib
+    return None
+
+
+def _set_on_pool(enabled: bool, threads: int) -> None:
+    """Set the mode on each thread of the calling thread's OpenMP team of ``threads``:
+    the team ATen's, MKL's and compiled kernels' parallel regions run on."""
+    lib = _openmp_runtime()
+    if lib is None:
+        return
+    body = ctypes.CFUNCTYPE(None, ctypes.c_void_p)(
+        lambda _: torch.set_flush_denormal(enabled))  # each thread takes the GIL in turn
+    lib.GOMP_parallel.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint,
+                                  ctypes.c_uint]
+    lib.GOMP_parallel.restype = None
+    lib.GOMP_parallel(ctypes.cast(body, ctypes.c_void_p), None, threads, 0)
+
+
+def set_flush_denormal(enabled: bool) -> None:
+    """Turn flush-to-zero (FTZ + DAZ) on or off for this thread and all of torch's intra-op
+    threads, and check that every one of them took it.
+
+    Raises :class:`ConfigError` naming ``flush_denormal`` where this CPU has no such mode
+    (``torch.set_flush_denormal`` refuses) or where some intra-op thread could not be
+    reached (no OpenMP runtime found): ``threads=1`` computes on the calling thread only.
+    """
+    with _lock:
+        if not torch.set_flush_denormal(enabled) and enabled:
+            raise ConfigError("flush_denormal: this CPU has no flush-to-zero mode "
+                              "(torch.set_flush_denormal refused); set flush_denormal=false")
+        threads = torch.get_num_threads()
+        if threads > 1:
+            _set_on_pool(enabled, threads)
+        state = flushing(threads)
+        if any(s != enabled for s in state):
+            missed = [i for i, s in enumerate(state) if s != enabled]
+            raise ConfigError(
+                f"flush_denormal={str(enabled).lower()}: intra-op threads {missed} of "
+                f"{threads} did not take it (no OpenMP runtime to set it through was found);"
+                " set threads=1, or flush_denormal to what this process started with")
+    log.debug("flush_denormal=%s on %d thread(s)", enabled, threads)

@@ -1,0 +1,101 @@
+"""``flush_denormal``: flush-to-zero on every thread torch computes in (egac/numerics.py)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import torch
+
+from egac import numerics
+from egac.checks import ConfigError
+from egac.compose import compose_config
+from egac.config import to_primitive
+from egac.population.sweep import group_key
+from egac.population.trainer import PopulationTrainer, train_population
+from egac.trainer import Trainer
+
+TINY = ["device=cpu", "train.progress_bar=false", "train.total_steps=300",
+        "env.max_episode_steps=40", "algo.actor_hidden=[32,32,32]",
+        "algo.critic_state_hidden=[32]", "algo.critic_action_hidden=[32]",
+        "algo.critic_joint_hidden=[32]", "algo.batch_size=32", "algo.learning_starts=64",
+        "algo.buffer_size=1000", "algo.compile=false"]
+
+
+@pytest.fixture(autouse=True)
+def leave_it_off() -> Iterator[None]:
+    """Every test leaves this process's threads without flush-to-zero, as it found them."""
+    n = torch.get_num_threads()
+    yield
+    torch.set_num_threads(max(n, 2))
+    numerics.set_flush_denormal(False)
+    torch.set_num_threads(n)
+
+
+def subnormal(*shape: int) -> torch.Tensor:
+    """The smallest fp32 subnormal (bits 0x00000001), made without float arithmetic."""
+    return torch.ones(shape, dtype=torch.int32).view(torch.float32)
+
+
+def zero_bits(t: torch.Tensor) -> bool:
+    return bool((t.view(torch.int32) == 0).all())  # a float compare would flush too
+
+
+def start_pool(threads: int) -> None:
+    """Start torch's intra-op threads before the mode is set, as a notebook would."""
+    torch.set_num_threads(threads)
+    subnormal(threads, 1 << 16).mul_(1.0)
+
+
+def test_it_reaches_intra_op_threads_that_started_before_it() -> None:
+    start_pool(2)
+    torch.set_flush_denormal(True)  # torch's own call: the calling thread only
+    assert numerics.flushing() == [True, False]
+    numerics.set_flush_denormal(True)
+    assert numerics.flushing() == [True, True]
+    # the OpenMP team runs the elementwise ops and MKL's products alike
+    assert zero_bits(subnormal(2, 1 << 16).mul_(1.0))
+    assert zero_bits(subnormal(512, 512) @ torch.ones(512, 512))
+    numerics.set_flush_denormal(False)
+    assert numerics.flushing() == [False, False]
+    assert not zero_bits(subnormal(512, 512) @ torch.ones(512, 512))
+
+
+def test_a_trainer_sets_its_configs_value_either_way(tmp_path: Path) -> None:
+    Trainer(compose_config(["+algo=ddpg", *TINY, "flush_denormal=true"]), tmp_path / "on")
+    assert numerics.flushing(1) == [True]
+    Trainer(compose_config(["+algo=ddpg", *TINY]), tmp_path / "off")  # the default
+    assert numerics.flushing(1) == [False]
+
+
+def test_a_population_sets_it_and_its_members_share_it(tmp_path: Path) -> None:
+    on = [compose_config(["+algo=egac", *TINY, f"seed={s}", "flush_denormal=true"])
+          for s in (0, 1)]
+    PopulationTrainer(on, [tmp_path / "a", tmp_path / "b"])
+    assert numerics.flushing(1) == [True]
+    off = compose_config(["+algo=egac", *TINY, "seed=2"])
+    with pytest.raises(ConfigError, match=r"flush_denormal: members of a population must "
+                                          r"share it \(member 0: True, member 1: False\)"):
+        train_population([on[0], off], [tmp_path / "c", tmp_path / "d"])
+    # so the launcher plans such jobs into two populations
+    assert group_key(to_primitive(on[0])) == group_key(to_primitive(on[1]))
+    assert group_key(to_primitive(on[0])) != group_key(to_primitive(off))
+
+
+def test_a_cpu_without_the_mode_is_refused_by_name(monkeypatch: pytest.MonkeyPatch,
+                                                   tmp_path: Path) -> None:
+    monkeypatch.setattr(torch, "set_flush_denormal", lambda mode: False)
+    with pytest.raises(ConfigError, match="flush_denormal: this CPU has no flush-to-zero "
+                                          "mode.*set flush_denormal=false"):
+        Trainer(compose_config(["+algo=ddpg", *TINY, "flush_denormal=true"]), tmp_path)
+    assert not tmp_path.exists() or not any(tmp_path.iterdir())
+    numerics.set_flush_denormal(False)  # where it cannot be set, off is what it is
+
+
+def test_threads_it_cannot_reach_are_named(monkeypatch: pytest.MonkeyPatch) -> None:
+    start_pool(2)
+    monkeypatch.setattr(numerics, "_openmp_runtime", lambda: None)
+    with pytest.raises(ConfigError, match=r"flush_denormal=true: intra-op threads \[1\] of 2 "
+                                          r"did not take it.*set threads=1"):
+        numerics.set_flush_denormal(True)
