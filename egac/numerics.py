@@ -47,33 +47,34 @@ def flushing(threads: int | None = None) -> list[bool]:
     return (probe.view(torch.int32) == 0).all(dim=1).tolist()
 
 
-def _openmp_runtime() -> ctypes.CDLL | None:
-    """The OpenMP runtime this process has loaded (torch's), or None."""
+def _openmp_runtimes() -> list[ctypes.CDLL]:
+    """The OpenMP runtimes this process has loaded (torch's, and any other library's, such
+    as numpy's MKL), each once."""
     try:
         maps = Path("/proc/self/maps").read_text()
     except OSError:  # not Linux
-        return None
-    for line in maps.splitlines():
-        path = line.split()[-1] if "/" in line else ""
+        return []
+    paths = dict.fromkeys(line.split()[-1] for line in maps.splitlines() if "/" in line)
+    libs = []
+    for path in paths:
         if any(Path(path).name.startswith(n) for n in _OPENMP_NAMES):
             lib = ctypes.CDLL(path)  # the loaded one: dlopen returns its handle
-            if hasattr(lib, "GOMP_parallel"):
-                return lib
-    return None
+            if hasattr(lib, "GOMP_parallel"):  # libiomp5 and libomp have it too
+                libs.append(lib)
+    return libs
 
 
-def _set_on_pool(enabled: bool, threads: int) -> None:
-    """Set the mode on each thread of the calling thread's OpenMP team of ``threads``:
-    the team ATen's, MKL's and compiled kernels' parallel regions run on."""
-    lib = _openmp_runtime()
-    if lib is None:
-        return
-    body = ctypes.CFUNCTYPE(None, ctypes.c_void_p)(
-        lambda _: torch.set_flush_denormal(enabled))  # each thread takes the GIL in turn
-    lib.GOMP_parallel.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint,
-                                  ctypes.c_uint]
-    lib.GOMP_parallel.restype = None
-    lib.GOMP_parallel(ctypes.cast(body, ctypes.c_void_p), None, threads, 0)
+def _set_on_pools(enabled: bool, threads: int) -> None:
+    """Set the mode on each thread of the calling thread's OpenMP team of ``threads``, in
+    every OpenMP runtime loaded: the team that ATen's, MKL's and compiled kernels' parallel
+    regions run on is one of them."""
+    for lib in _openmp_runtimes():
+        body = ctypes.CFUNCTYPE(None, ctypes.c_void_p)(
+            lambda _: torch.set_flush_denormal(enabled))  # each thread takes the GIL in turn
+        lib.GOMP_parallel.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint,
+                                      ctypes.c_uint]
+        lib.GOMP_parallel.restype = None
+        lib.GOMP_parallel(ctypes.cast(body, ctypes.c_void_p), None, threads, 0)
 
 
 def set_flush_denormal(enabled: bool) -> None:
@@ -90,7 +91,7 @@ def set_flush_denormal(enabled: bool) -> None:
                               "(torch.set_flush_denormal refused); set flush_denormal=false")
         threads = torch.get_num_threads()
         if threads > 1:
-            _set_on_pool(enabled, threads)
+            _set_on_pools(enabled, threads)
         state = flushing(threads)
         if any(s != enabled for s in state):
             missed = [i for i, s in enumerate(state) if s != enabled]

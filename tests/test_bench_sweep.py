@@ -30,3 +30,16 @@ def test_the_population_command_shares_the_cores_among_its_processes() -> None:
     local = bench.sweep_command("local", 16, 20_000, Path("out"), [])
     assert "hydra/launcher=local" in local
     assert f"hydra.launcher.n_jobs={min(bench.cores(), 16)}" in local
+
+
+def test_compare_sweeps_finds_where_two_runs_part() -> None:
+    import pandas as pd
+
+    cmp = load_benchmark("compare_sweeps")
+    a = pd.DataFrame({"env": [0, 1, 0, 1], "step": [40, 40, 80, 80],
+                      "return": [-5.0, -6.0, -2.0, -1.5]})
+    assert cmp.first_difference(a, a.sample(frac=1, random_state=0)) is None  # order-free
+    b = a.copy()
+    b.loc[3, "return"] = -1.25  # the last episode's return differs in its last bits
+    assert cmp.first_difference(a, b) == 80
+    assert cmp.first_difference(a, a.iloc[:2]) == 80  # one run stops early: parts there

@@ -95,7 +95,7 @@ def test_a_cpu_without_the_mode_is_refused_by_name(monkeypatch: pytest.MonkeyPat
 
 def test_threads_it_cannot_reach_are_named(monkeypatch: pytest.MonkeyPatch) -> None:
     start_pool(2)
-    monkeypatch.setattr(numerics, "_openmp_runtime", lambda: None)
+    monkeypatch.setattr(numerics, "_openmp_runtimes", list)
     with pytest.raises(ConfigError, match=r"flush_denormal=true: intra-op threads \[1\] of 2 "
                                           r"did not take it.*set threads=1"):
         numerics.set_flush_denormal(True)
