@@ -338,7 +338,7 @@ def multirun_commands(sweep: Sweep, pending: Mapping[Variant, list[int]], fixed:
     variants with the same pending seeds share a multirun where their values form a
     product (on a fresh start: one multirun per sweep). ``launcher``: ``local`` (joblib,
     ``n_jobs`` processes) or ``population`` (the jobs of a multirun that can share one
-    computation train as one population on ``n_jobs`` threads)."""
+    computation train as populations, ``n_jobs`` of them side by side on one thread each)."""
     # Run directories are named from the swept overrides alone (+algo=sac,seed=3).
     exclude = list(dict.fromkeys([*exclude_defaults, *(_key_name(o) for o in
                                                        [*sweep.base, *fixed])]))
@@ -354,7 +354,10 @@ def multirun_commands(sweep: Sweep, pending: Mapping[Variant, list[int]], fixed:
             cmds.append([
                 sys.executable, "-m", "egac.train", "-m", *sweep.base, *swept,
                 "seed=" + ",".join(map(str, seeds)), *fixed,
-                *(["hydra/launcher=population", f"hydra.launcher.threads={n_jobs}"]
+                # populations side by side, one per core: faster on this CPU than one
+                # population on all cores (RESULTS.md, "Population training")
+                *(["hydra/launcher=population", f"hydra.launcher.processes={n_jobs}",
+                   "hydra.launcher.threads=1"]
                   if launcher == "population" else
                   # No more loky workers than jobs: each one imports torch first.
                   ["hydra/launcher=local",
@@ -771,7 +774,8 @@ def _header(meta: Mapping[str, Any], thr: Mapping[str, Any], budget: str) -> lis
         ["code", f"egac {meta['code']}"],
         ["date", meta["date"]],
         ["budget", f"N = {meta['steps']:,} steps per run; {budget}; " + (
-            f"populations on {meta['n_jobs']} threads (hydra/launcher=population)"
+            f"{meta['n_jobs']} populations at a time, one thread each "
+            "(hydra/launcher=population)"
             if meta.get("launcher") == "population" else
             f"{meta['n_jobs']} jobs at a time (Hydra joblib launcher)")],
         ["overrides", "`" + " ".join(meta["extra_overrides"]) + "`"

@@ -148,11 +148,12 @@ class Config:
     """torch intra-op threads. The networks are small, so one thread is about as fast as
     several, and parallel sweeps never oversubscribe the cores (with 2 threads on 2 busy
     cores an update measured 10-50x slower). 0: $OMP_NUM_THREADS if set, else all cores."""
-    flush_denormal: bool = False
+    flush_denormal: bool | None = None
     """Flush subnormal floats to zero on the CPU (FTZ/DAZ, on every torch thread;
-    :mod:`egac.numerics`). Faster: training builds up subnormals, which x86 float units
-    compute slowly (a population update measured up to 45% slower). Changes results in
-    their last bits, so it is off by default; benchmarks/RESULTS.md compares learning."""
+    :mod:`egac.numerics`). Training builds up subnormals (in Adam's moments), which x86
+    float units compute slowly: a 16-run Eg-ac sweep ran 1.5x faster with it, every run
+    the same bit for bit (benchmarks/RESULTS.md). null: on where the CPU and process allow
+    it, else off with a warning; true: on, or an error saying why not; false: off."""
     resume: str | None = None
     """Checkpoint file, or a run directory / its checkpoints/ (latest step), to continue."""
     train: TrainConfig = field(default_factory=TrainConfig)

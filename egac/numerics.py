@@ -1,13 +1,18 @@
 """Flush-to-zero: the ``flush_denormal`` setting, on every thread torch computes in.
 
 x86 float units take a slow path (tens to hundreds of cycles) for each subnormal operand
-(|x| < 1.2e-38 in fp32). Values that small build up while a run trains (tiny gradients,
-Adam's second moments of them): a real 8-member population update slowed from 8.1 to
-11.8 ms per member over its first 2 600 steps, and held at 6.7-8.3 ms with flush-to-zero
-(benchmarks/RESULTS.md, "subnormal floats"). ``flush_denormal=true`` sets the CPU's FTZ
-and DAZ modes, so subnormal results and operands count as 0. That changes numbers (a
-value below 1.2e-38 becomes 0), so it is opt-in and a run with it is not bit for bit the
-run without it; RESULTS.md shows whether learning changes.
+(|x| < 1.2e-38 in fp32). Values that small build up while a run trains: where a weight's
+gradients are (nearly) zero, Adam's moments of them decay through the subnormal range. A
+real 8-member population update slowed from 8.1 to 11.8 ms per member over its first
+2 600 steps, and held at 6.7-8.3 ms with flush-to-zero; a 16-run Eg-ac sweep through
+joblib ran 1.5x faster with it (benchmarks/RESULTS.md, "subnormal floats").
+
+The CPU's FTZ and DAZ modes make subnormal results and operands 0. That changes numbers
+only where a subnormal appears: in those 16 runs (N = 20 000) only optimiser moments below
+1.2e-37 changed, never a weight, and every episode return was the same bit for bit, as
+were the recorded reference runs (tests/test_reference.py, tests/test_guided.py). So it
+is on by default where the CPU and process allow (``flush_denormal=null``,
+:func:`apply_flush_denormal`); ``true`` insists, ``false`` turns it off.
 
 The mode is a per-thread CPU register. :func:`torch.set_flush_denormal` sets it on the
 calling thread only, and threads copy it from the thread that starts them. torch's
@@ -100,3 +105,21 @@ def set_flush_denormal(enabled: bool) -> None:
                 f"{threads} did not take it (no OpenMP runtime to set it through was found);"
                 " set threads=1, or flush_denormal to what this process started with")
     log.debug("flush_denormal=%s on %d thread(s)", enabled, threads)
+
+
+def apply_flush_denormal(setting: bool | None) -> bool:
+    """The config's ``flush_denormal``: ``True`` / ``False`` as :func:`set_flush_denormal`
+    sets them (errors included); ``None`` (the default): on where this CPU has the mode and
+    every intra-op thread can be reached, else off, with a warning saying why. Returns
+    whether it is on."""
+    if setting is not None:
+        set_flush_denormal(setting)
+        return setting
+    try:
+        set_flush_denormal(True)
+        return True
+    except ConfigError as e:
+        set_flush_denormal(False)
+        log.warning("flush_denormal=null: left off (%s)", str(e).split(": ", 1)[1])
+        return False
+

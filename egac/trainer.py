@@ -78,7 +78,7 @@ from egac.config import Config, resolve_device, to_primitive
 from egac.config import make_learner as build_learner
 from egac.gym_vector import GymVectorEnv
 from egac.logger import Logger, flatten_hparams
-from egac.numerics import set_flush_denormal
+from egac.numerics import apply_flush_denormal
 from egac.rollout import EVAL_SEED, compare_with_baselines
 from egac.sim.env import ARAEnv
 
@@ -379,7 +379,7 @@ class Trainer:
         if not in_place:
             refuse_used_run_dir(self.run_dir)
         self.device = resolve_device(cfg.device)
-        set_flush_denormal(cfg.flush_denormal)  # both ways: a process may have set it
+        apply_flush_denormal(cfg.flush_denormal)  # both ways: a process may have set it
         # Before any work: a run that cannot save must not train first and fail at step one
         # checkpoint_interval with an episodes.csv already written.
         check_writable(self.run_dir)

@@ -24,12 +24,13 @@ TINY = ["device=cpu", "train.progress_bar=false", "train.total_steps=300",
 
 
 @pytest.fixture(autouse=True)
-def leave_it_off() -> Iterator[None]:
-    """Every test leaves this process's threads without flush-to-zero, as it found them."""
+def leave_the_default() -> Iterator[None]:
+    """Every test leaves this process's threads in the default mode, as it found them
+    (tests/conftest.py sets it for the whole session)."""
     n = torch.get_num_threads()
     yield
     torch.set_num_threads(max(n, 2))
-    numerics.set_flush_denormal(False)
+    numerics.apply_flush_denormal(None)
     torch.set_num_threads(n)
 
 
@@ -50,6 +51,7 @@ def start_pool(threads: int) -> None:
 
 def test_it_reaches_intra_op_threads_that_started_before_it() -> None:
     start_pool(2)
+    numerics.set_flush_denormal(False)
     torch.set_flush_denormal(True)  # torch's own call: the calling thread only
     assert numerics.flushing() == [True, False]
     numerics.set_flush_denormal(True)
@@ -62,11 +64,15 @@ def test_it_reaches_intra_op_threads_that_started_before_it() -> None:
     assert not zero_bits(subnormal(512, 512) @ torch.ones(512, 512))
 
 
-def test_a_trainer_sets_its_configs_value_either_way(tmp_path: Path) -> None:
+def test_a_trainer_sets_its_configs_value(tmp_path: Path) -> None:
+    Trainer(compose_config(["+algo=ddpg", *TINY, "flush_denormal=false"]), tmp_path / "off")
+    assert numerics.flushing(1) == [False]
     Trainer(compose_config(["+algo=ddpg", *TINY, "flush_denormal=true"]), tmp_path / "on")
     assert numerics.flushing(1) == [True]
-    Trainer(compose_config(["+algo=ddpg", *TINY]), tmp_path / "off")  # the default
-    assert numerics.flushing(1) == [False]
+    Trainer(compose_config(["+algo=ddpg", *TINY, "flush_denormal=false"]), tmp_path / "b")
+    assert numerics.flushing(1) == [False]  # a process that had it on turns it off
+    Trainer(compose_config(["+algo=ddpg", *TINY]), tmp_path / "default")
+    assert numerics.flushing(1) == [True]  # this CPU (x86) has the mode: on by default
 
 
 def test_a_population_sets_it_and_its_members_share_it(tmp_path: Path) -> None:
@@ -74,7 +80,7 @@ def test_a_population_sets_it_and_its_members_share_it(tmp_path: Path) -> None:
           for s in (0, 1)]
     PopulationTrainer(on, [tmp_path / "a", tmp_path / "b"])
     assert numerics.flushing(1) == [True]
-    off = compose_config(["+algo=egac", *TINY, "seed=2"])
+    off = compose_config(["+algo=egac", *TINY, "seed=2", "flush_denormal=false"])
     with pytest.raises(ConfigError, match=r"flush_denormal: members of a population must "
                                           r"share it \(member 0: True, member 1: False\)"):
         train_population([on[0], off], [tmp_path / "c", tmp_path / "d"])
@@ -83,19 +89,29 @@ def test_a_population_sets_it_and_its_members_share_it(tmp_path: Path) -> None:
     assert group_key(to_primitive(on[0])) != group_key(to_primitive(off))
 
 
-def test_a_cpu_without_the_mode_is_refused_by_name(monkeypatch: pytest.MonkeyPatch,
-                                                   tmp_path: Path) -> None:
+def test_without_the_mode_true_is_refused_by_name_and_the_default_leaves_it_off(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    numerics.set_flush_denormal(False)  # what such a CPU computes in
     monkeypatch.setattr(torch, "set_flush_denormal", lambda mode: False)
     with pytest.raises(ConfigError, match="flush_denormal: this CPU has no flush-to-zero "
                                           "mode.*set flush_denormal=false"):
-        Trainer(compose_config(["+algo=ddpg", *TINY, "flush_denormal=true"]), tmp_path)
-    assert not tmp_path.exists() or not any(tmp_path.iterdir())
-    numerics.set_flush_denormal(False)  # where it cannot be set, off is what it is
+        Trainer(compose_config(["+algo=ddpg", *TINY, "flush_denormal=true"]), tmp_path / "a")
+    assert not (tmp_path / "a").exists()
+    with caplog.at_level("WARNING", logger="egac.numerics"):
+        assert numerics.apply_flush_denormal(None) is False
+    assert "flush_denormal=null: left off (this CPU has no flush-to-zero mode" in caplog.text
 
 
-def test_threads_it_cannot_reach_are_named(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_threads_it_cannot_reach_are_named(monkeypatch: pytest.MonkeyPatch,
+                                           caplog: pytest.LogCaptureFixture) -> None:
     start_pool(2)
+    numerics.set_flush_denormal(False)
     monkeypatch.setattr(numerics, "_openmp_runtimes", list)
     with pytest.raises(ConfigError, match=r"flush_denormal=true: intra-op threads \[1\] of 2 "
                                           r"did not take it.*set threads=1"):
         numerics.set_flush_denormal(True)
+    with caplog.at_level("WARNING", logger="egac.numerics"):
+        assert numerics.apply_flush_denormal(None) is False  # the default: off, and says so
+    assert numerics.flushing() == [False, False]
+    assert "left off (intra-op threads [1] of 2 did not take it" in caplog.text

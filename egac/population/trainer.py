@@ -56,7 +56,7 @@ from egac.checkpoint import (
 from egac.checks import ConfigError
 from egac.config import Config, resolve_device, to_primitive, validate
 from egac.logger import Logger, flatten_hparams
-from egac.numerics import set_flush_denormal
+from egac.numerics import apply_flush_denormal
 from egac.population.buffer import StackedReplayBuffer
 from egac.population.env import (
     join_members,
@@ -262,7 +262,7 @@ class PopulationTrainer:
         for d in self.run_dirs:
             check_writable(d)
         self.device = resolve_device(cfg.device)
-        set_flush_denormal(cfg.flush_denormal)  # shared by all members (check_population)
+        apply_flush_denormal(cfg.flush_denormal)  # shared by all members (check_population)
         self.trees = [to_primitive(c) for c in self.cfgs]
         self.env = make_population_env(self.cfgs, self.device)
         self.n = cfg.env.num_envs
