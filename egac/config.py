@@ -153,7 +153,8 @@ class Config:
     :mod:`egac.numerics`). Training builds up subnormals (in Adam's moments), which x86
     float units compute slowly: a 16-run Eg-ac sweep ran 1.5x faster with it, every run
     the same bit for bit (benchmarks/RESULTS.md). null: on where the CPU and process allow
-    it, else off with a warning; true: on, or an error saying why not; false: off."""
+    it, else off with a warning; true: on, or an error saying why not; false: off. Set
+    while the run trains only; the process's mode is put back after."""
     resume: str | None = None
     """Checkpoint file, or a run directory / its checkpoints/ (latest step), to continue."""
     train: TrainConfig = field(default_factory=TrainConfig)

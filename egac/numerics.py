@@ -12,7 +12,10 @@ only where a subnormal appears: in those 16 runs (N = 20 000) only optimiser mom
 1.2e-37 changed, never a weight, and every episode return was the same bit for bit, as
 were the recorded reference runs (tests/test_reference.py, tests/test_guided.py). So it
 is on by default where the CPU and process allow (``flush_denormal=null``,
-:func:`apply_flush_denormal`); ``true`` insists, ``false`` turns it off.
+:func:`apply_flush_denormal`); ``true`` insists, ``false`` turns it off. The mode is the
+process's, so a run sets it only while it trains (:func:`flush_denormal_scope`) and
+leaves it as it found it: subnormals are then back for whatever the process computes
+next (a notebook's numpy, a test's hypothesis, which refuses to run without them).
 
 The mode is a per-thread CPU register. :func:`torch.set_flush_denormal` sets it on the
 calling thread only, and threads copy it from the thread that starts them. torch's
@@ -27,6 +30,8 @@ from __future__ import annotations
 import ctypes
 import logging
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -123,3 +128,25 @@ def apply_flush_denormal(setting: bool | None) -> bool:
         log.warning("flush_denormal=null: left off (%s)", str(e).split(": ", 1)[1])
         return False
 
+
+def check_flush_denormal(setting: bool | None) -> None:
+    """Refuse ``flush_denormal=true`` where it cannot be set (:func:`set_flush_denormal`'s
+    errors), before a run does any work; leaves the mode as it was."""
+    if setting:
+        with flush_denormal_scope(True):
+            pass
+
+
+@contextmanager
+def flush_denormal_scope(setting: bool | None) -> Iterator[bool]:
+    """Within: the mode ``setting`` asks for (:func:`apply_flush_denormal`; yields whether
+    it is on). After: the mode this thread had before, on it and torch's intra-op threads,
+    so code after a run (a notebook's numpy, a test's hypothesis) computes as it would
+    have."""
+    before = flushing()[0]
+    on = apply_flush_denormal(setting)
+    try:
+        yield on
+    finally:
+        if on != before:
+            set_flush_denormal(before)

@@ -78,7 +78,7 @@ from egac.config import Config, resolve_device, to_primitive
 from egac.config import make_learner as build_learner
 from egac.gym_vector import GymVectorEnv
 from egac.logger import Logger, flatten_hparams
-from egac.numerics import apply_flush_denormal
+from egac.numerics import check_flush_denormal, flush_denormal_scope
 from egac.rollout import EVAL_SEED, compare_with_baselines
 from egac.sim.env import ARAEnv
 
@@ -379,7 +379,7 @@ class Trainer:
         if not in_place:
             refuse_used_run_dir(self.run_dir)
         self.device = resolve_device(cfg.device)
-        apply_flush_denormal(cfg.flush_denormal)  # both ways: a process may have set it
+        check_flush_denormal(cfg.flush_denormal)  # before any work; set by train()
         # Before any work: a run that cannot save must not train first and fail at step one
         # checkpoint_interval with an episodes.csv already written.
         check_writable(self.run_dir)
@@ -581,7 +581,12 @@ class Trainer:
     # ------------------------------------------------------------------ the loop
     def train(self) -> TrainResult:
         """Run until ``train.total_steps`` or a callback stops it; checkpoints at intervals
-        and at the end."""
+        and at the end. Computes under the config's ``flush_denormal`` and leaves the
+        process's float mode as it found it (egac/numerics.py)."""
+        with flush_denormal_scope(self.cfg.flush_denormal):
+            return self._train()
+
+    def _train(self) -> TrainResult:
         tc, env, buffer, learner = self.cfg.train, self.env, self.buffer, self.learner
         total, n = tc.total_steps, env.num_envs
         log_every, ckpt_every = tc.log_interval, tc.checkpoint_interval

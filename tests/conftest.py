@@ -12,8 +12,6 @@ from types import ModuleType
 import pytest
 import torch
 
-from egac.numerics import apply_flush_denormal
-
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
@@ -25,9 +23,6 @@ def pytest_configure(config: pytest.Config) -> None:
     if os.environ.get("PYTEST_XDIST_WORKER"):
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         torch.set_num_threads(1)
-    # Every test computes in the mode a run would (flush_denormal's default), whichever
-    # test built a Trainer before it in this process.
-    apply_flush_denormal(None)
 
 
 def load_file(path: Path, name: str) -> ModuleType:

@@ -24,13 +24,13 @@ TINY = ["device=cpu", "train.progress_bar=false", "train.total_steps=300",
 
 
 @pytest.fixture(autouse=True)
-def leave_the_default() -> Iterator[None]:
-    """Every test leaves this process's threads in the default mode, as it found them
-    (tests/conftest.py sets it for the whole session)."""
+def leave_it_off() -> Iterator[None]:
+    """Every test leaves this process's threads without the mode, as pytest started them
+    (hypothesis refuses to draw floats in a process that flushes subnormals)."""
     n = torch.get_num_threads()
     yield
     torch.set_num_threads(max(n, 2))
-    numerics.apply_flush_denormal(None)
+    numerics.set_flush_denormal(False)
     torch.set_num_threads(n)
 
 
@@ -64,25 +64,46 @@ def test_it_reaches_intra_op_threads_that_started_before_it() -> None:
     assert not zero_bits(subnormal(512, 512) @ torch.ones(512, 512))
 
 
-def test_a_trainer_sets_its_configs_value(tmp_path: Path) -> None:
-    Trainer(compose_config(["+algo=ddpg", *TINY, "flush_denormal=false"]), tmp_path / "off")
-    assert numerics.flushing(1) == [False]
-    Trainer(compose_config(["+algo=ddpg", *TINY, "flush_denormal=true"]), tmp_path / "on")
-    assert numerics.flushing(1) == [True]
-    Trainer(compose_config(["+algo=ddpg", *TINY, "flush_denormal=false"]), tmp_path / "b")
-    assert numerics.flushing(1) == [False]  # a process that had it on turns it off
-    Trainer(compose_config(["+algo=ddpg", *TINY]), tmp_path / "default")
-    assert numerics.flushing(1) == [True]  # this CPU (x86) has the mode: on by default
+def _mode_while_training(monkeypatch: pytest.MonkeyPatch, cls: type) -> None:
+    """``cls.train()`` returns the mode its loop (``_train``) computes in, not training."""
+    monkeypatch.setattr(cls, "_train", lambda self: numerics.flushing())
 
 
-def test_a_population_sets_it_and_its_members_share_it(tmp_path: Path) -> None:
-    on = [compose_config(["+algo=egac", *TINY, f"seed={s}", "flush_denormal=true"])
-          for s in (0, 1)]
-    PopulationTrainer(on, [tmp_path / "a", tmp_path / "b"])
-    assert numerics.flushing(1) == [True]
+def test_a_run_trains_in_its_configs_mode_and_leaves_the_process_as_it_was(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    _mode_while_training(monkeypatch, Trainer)
+    start_pool(2)  # torch's threads, which egac.train.start sets from `threads`
+    numerics.set_flush_denormal(False)
+
+    def trained(*overrides: str) -> list[bool]:
+        run = tmp_path / str(len(list(tmp_path.iterdir())))
+        return Trainer(compose_config(["+algo=ddpg", *TINY, *overrides]), run).train()
+
+    assert trained() == [True, True]  # the default, where this CPU (x86) has it
+    assert numerics.flushing() == [False, False]  # as before the run
+    assert trained("flush_denormal=true") == [True, True]
+    assert trained("flush_denormal=false") == [False, False]
+    numerics.set_flush_denormal(True)  # a process that flushes already
+    assert trained("flush_denormal=false") == [False, False]
+    assert numerics.flushing() == [True, True]
+
+
+def test_a_real_run_restores_the_mode_after_training(tmp_path: Path) -> None:
+    result = Trainer(compose_config(["+algo=ddpg", *TINY, "train.total_steps=100"]),
+                     tmp_path).train()
+    assert result.updates > 0 and numerics.flushing() == [False] * torch.get_num_threads()
+
+
+def test_a_population_trains_in_its_members_mode(monkeypatch: pytest.MonkeyPatch,
+                                                tmp_path: Path) -> None:
+    _mode_while_training(monkeypatch, PopulationTrainer)
+    on = [compose_config(["+algo=egac", *TINY, f"seed={s}"]) for s in (0, 1)]
+    threads = torch.get_num_threads()
+    assert PopulationTrainer(on, [tmp_path / "a", tmp_path / "b"]).train() == [True] * threads
+    assert numerics.flushing() == [False] * threads
     off = compose_config(["+algo=egac", *TINY, "seed=2", "flush_denormal=false"])
     with pytest.raises(ConfigError, match=r"flush_denormal: members of a population must "
-                                          r"share it \(member 0: True, member 1: False\)"):
+                                          r"share it \(member 0: None, member 1: False\)"):
         train_population([on[0], off], [tmp_path / "c", tmp_path / "d"])
     # so the launcher plans such jobs into two populations
     assert group_key(to_primitive(on[0])) == group_key(to_primitive(on[1]))

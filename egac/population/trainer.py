@@ -56,7 +56,7 @@ from egac.checkpoint import (
 from egac.checks import ConfigError
 from egac.config import Config, resolve_device, to_primitive, validate
 from egac.logger import Logger, flatten_hparams
-from egac.numerics import apply_flush_denormal
+from egac.numerics import check_flush_denormal, flush_denormal_scope
 from egac.population.buffer import StackedReplayBuffer
 from egac.population.env import (
     join_members,
@@ -262,7 +262,7 @@ class PopulationTrainer:
         for d in self.run_dirs:
             check_writable(d)
         self.device = resolve_device(cfg.device)
-        apply_flush_denormal(cfg.flush_denormal)  # shared by all members (check_population)
+        check_flush_denormal(cfg.flush_denormal)  # shared by all (check_population)
         self.trees = [to_primitive(c) for c in self.cfgs]
         self.env = make_population_env(self.cfgs, self.device)
         self.n = cfg.env.num_envs
@@ -491,7 +491,13 @@ class PopulationTrainer:
     def train(self) -> list[TrainResult | NonFiniteError]:
         """Run to ``train.total_steps``, checkpointing every live member at intervals and at
         the end, then evaluate each (``train.final_eval_episodes``); one result per member,
-        in order (a frozen member's is its :class:`NonFiniteError`, not raised)."""
+        in order (a frozen member's is its :class:`NonFiniteError`, not raised). Computes
+        under the members' ``flush_denormal`` and leaves the process's float mode as it
+        found it (egac/numerics.py)."""
+        with flush_denormal_scope(self.cfgs[0].flush_denormal):
+            return self._train()
+
+    def _train(self) -> list[TrainResult | NonFiniteError]:
         cfg = self.cfgs[0]
         tc, env, buffer, learner, k = cfg.train, self.env, self.buffer, self.learner, self.k
         total, n = tc.total_steps, self.n
