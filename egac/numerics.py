@@ -144,9 +144,8 @@ def flush_denormal_scope(setting: bool | None) -> Iterator[bool]:
     so code after a run (a notebook's numpy, a test's hypothesis) computes as it would
     have."""
     before = flushing()[0]
-    on = apply_flush_denormal(setting)
     try:
-        yield on
-    finally:
-        if on != before:
+        yield apply_flush_denormal(setting)
+    finally:  # also where setting it failed half-way (the calling thread set, a pool not)
+        if any(s != before for s in flushing()):
             set_flush_denormal(before)

@@ -131,7 +131,8 @@ def test_threads_it_cannot_reach_are_named(monkeypatch: pytest.MonkeyPatch,
     monkeypatch.setattr(numerics, "_openmp_runtimes", list)
     with pytest.raises(ConfigError, match=r"flush_denormal=true: intra-op threads \[1\] of 2 "
                                           r"did not take it.*set threads=1"):
-        numerics.set_flush_denormal(True)
+        numerics.check_flush_denormal(True)  # as a run with flush_denormal=true would
+    assert numerics.flushing() == [False, False]  # the calling thread put back too
     with caplog.at_level("WARNING", logger="egac.numerics"):
         assert numerics.apply_flush_denormal(None) is False  # the default: off, and says so
     assert numerics.flushing() == [False, False]
