@@ -104,13 +104,17 @@ def floor_s(runs: int, steps: int, extra: list[str]) -> dict[str, float]:
             "bandwidth_gbps_all_cores": gbps, "updates_per_run": updates}
 
 
+def run_table(data: analysis.SweepData, threshold: float) -> pd.DataFrame:
+    """Per run: the steps to ``threshold`` (:func:`analysis.steps_to_threshold`) and the
+    final-10% return, the two values whose agreement is measured."""
+    return analysis.steps_to_threshold(data, threshold).merge(
+        analysis.final_returns(data)[["run", "final_return"]], on="run")
+
+
 def agreement(dirs: dict[str, Path], threshold: float) -> dict[str, Any]:
     tables = []
     for launcher, d in dirs.items():
-        data = analysis.load(d)
-        t = analysis.steps_to_threshold(data, threshold).merge(
-            analysis.final_returns(data)[["run", "final_return"]], on="run")
-        tables.append(t.assign(algo=launcher))
+        tables.append(run_table(analysis.load(d), threshold).assign(algo=launcher))
     per_run = pd.concat(tables, ignore_index=True)
     out: dict[str, Any] = {"per_run": per_run.to_dict("records")}
     if "local" not in dirs:

@@ -32,7 +32,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_sweep import THRESHOLD
+from bench_sweep import THRESHOLD, run_table
 
 from egac import analysis, provenance
 from egac.checkpoint import latest_checkpoint, load_checkpoint
@@ -44,9 +44,8 @@ def per_run(root: Path, label: str, threshold: float) -> tuple[pd.DataFrame, pd.
     ``algo_name`` and ``path``; ``algo`` is the sweep's label, for :func:`analysis.ratio`),
     and the episodes."""
     data = analysis.load(root)
-    t = analysis.steps_to_threshold(data, threshold).merge(
-        analysis.final_returns(data)[["run", "final_return"]], on="run")
-    t = t.merge(data.runs[["run", "path"]], on="run").rename(columns={"algo": "algo_name"})
+    t = run_table(data, threshold).merge(data.runs[["run", "path"]], on="run").rename(
+        columns={"algo": "algo_name"})
     t["path"] = [provenance.ROOT / q if not Path(q).is_absolute() else Path(q)
                  for q in t["path"]]
     return t.assign(algo=label), data.episodes
@@ -61,9 +60,8 @@ def first_difference(a: pd.DataFrame, b: pd.DataFrame) -> int | None:
     same = (a.iloc[:n].to_numpy() == b.iloc[:n].to_numpy()).all(axis=1)
     if same.all() and len(a) == len(b):
         return None
-    i = int(same.argmin()) if not same.all() else n
-    return int(min(a["step"].iloc[i] if i < len(a) else 1 << 62,
-                   b["step"].iloc[i] if i < len(b) else 1 << 62))
+    i = int(same.argmin()) if not same.all() else n  # past the shorter run's end: n
+    return int(min(e["step"].iloc[i] for e in (a, b) if i < len(e)))
 
 
 def _tensors(tree: Any, prefix: str = "") -> Iterator[tuple[str, torch.Tensor]]:
