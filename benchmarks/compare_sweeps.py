@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import time
 from collections.abc import Iterator
@@ -129,7 +130,9 @@ def main() -> None:
     if len(labels) != 2 or labels[0] == labels[1]:
         raise SystemExit(f"--labels: two different names, got {args.labels!r}")
     out = compare(args.a, args.b, labels, args.threshold)  # type: ignore[arg-type]
-    out["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    out.update(command="python benchmarks/compare_sweeps.py " + shlex.join(sys.argv[1:]),
+               machine=provenance.machine_summary(), code=provenance.code_version(),
+               date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
     for algo, rs in out["ratio"].items():
         for v, r in rs.items():
             print(f"{algo} {v}: {labels[0]} / {labels[1]} = {r['ratio']:.3f} "
