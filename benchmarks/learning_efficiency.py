@@ -333,12 +333,14 @@ def product_blocks(variants: list[Variant], start: int = 0) -> list[list[Variant
 
 def multirun_commands(sweep: Sweep, pending: Mapping[Variant, list[int]], fixed: Sequence[str],
                       sweep_dir: Path, n_jobs: int, exclude_defaults: Sequence[str],
-                      launcher: str = "local") -> list[list[str]]:
+                      launcher: str = "local", max_members: int | None = None
+                      ) -> list[list[str]]:
     """``python -m egac.train -m`` command lines covering the pending (variant, seed) jobs:
     variants with the same pending seeds share a multirun where their values form a
     product (on a fresh start: one multirun per sweep). ``launcher``: ``local`` (joblib,
     ``n_jobs`` processes) or ``population`` (the jobs of a multirun that can share one
-    computation train as populations, ``n_jobs`` of them side by side on one thread each)."""
+    computation train as populations, ``n_jobs`` of them side by side on one thread each,
+    at most ``max_members`` members each: the launcher's default where None)."""
     # Run directories are named from the swept overrides alone (+algo=sac,seed=3).
     exclude = list(dict.fromkeys([*exclude_defaults, *(_key_name(o) for o in
                                                        [*sweep.base, *fixed])]))
@@ -357,7 +359,8 @@ def multirun_commands(sweep: Sweep, pending: Mapping[Variant, list[int]], fixed:
                 # populations side by side, one per core: faster on this CPU than one
                 # population on all cores (RESULTS.md, "Population training")
                 *(["hydra/launcher=population", f"hydra.launcher.processes={n_jobs}",
-                   "hydra.launcher.threads=1"]
+                   "hydra.launcher.threads=1",
+                   *([f"hydra.launcher.max_members={max_members}"] if max_members else [])]
                   if launcher == "population" else
                   # No more loky workers than jobs: each one imports torch first.
                   ["hydra/launcher=local",
@@ -408,7 +411,7 @@ def train(sweeps: list[Sweep], args: argparse.Namespace, exclude_defaults: Seque
         print(f"[{sweep.name}] {total - n_pending} of {total} runs finished or shared with "
               f"the comparison; {n_pending} to train", flush=True)
         for cmd in multirun_commands(sweep, pending, fixed, sweep_dir, args.n_jobs,
-                                     exclude_defaults, args.launcher):
+                                     exclude_defaults, args.launcher, args.max_members):
             if args.dry_run:
                 print(f"[{sweep.name}] would run: {shlex.join(cmd)}", flush=True)
             elif not run_command(cmd, sweep.name):
@@ -924,6 +927,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--launcher", choices=("local", "population"), default="local",
                    help="hydra/launcher for the training sweeps: local (joblib, one job per "
                         "core) or population (one process, members stacked)")
+    p.add_argument("--max-members", type=int, default=None,
+                   help="--launcher population: at most this many members per population "
+                        "(default: the launcher's hydra.launcher.max_members)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT,
                    help="where the sweeps and evaluations live (default: %(default)s)")
     p.add_argument("--threshold", type=float, default=None,
@@ -963,6 +969,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         args.n_jobs = provenance.usable_cores()
     if args.n_jobs < 1:
         p.error(f"--n-jobs: must be >= 1, got {args.n_jobs}")
+    if args.max_members is not None and args.max_members < 1:
+        p.error(f"--max-members: must be >= 1, got {args.max_members}")
+    if args.max_members is not None and args.launcher != "population":
+        p.error("--max-members: only with --launcher population")
     # The script owns these keys; the same key twice would make a run's budget ambiguous.
     owned = {"seed", "train.total_steps", "algo", "hydra"}
     for o in args.extra_overrides:

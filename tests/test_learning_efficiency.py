@@ -264,3 +264,31 @@ def test_pending_variants_become_as_few_multiruns_as_products_allow(le):
     assert sorted(map(len, blocks)) == [1, 4]
     assert [x for b in blocks for x in b if x not in without_paper] == []
     assert sum(map(len, blocks)) == len(without_paper)
+
+
+def test_population_commands_carry_the_launcher_and_its_member_limit(le, tmp_path):
+    sweep = le.Sweep("ablation_eta_cap", ["+algo=egac"], ["algo.arc.eta_cap"],
+                     [le.Variant((("algo.arc.eta_cap", x),)) for x in ("0.0", "0.5")],
+                     [0, 1])
+    pending = {v: [0, 1] for v in sweep.variants}
+
+    def command(**kw):
+        (cmd,) = le.multirun_commands(sweep, pending, ["train.total_steps=200"], tmp_path, 2,
+                                      [], **kw)
+        return cmd
+
+    pop = command(launcher="population", max_members=10)
+    assert "algo.arc.eta_cap=0.0,0.5" in pop and "seed=0,1" in pop
+    assert {"hydra/launcher=population", "hydra.launcher.processes=2",
+            "hydra.launcher.threads=1", "hydra.launcher.max_members=10"} <= set(pop)
+    assert not any("max_members" in a for a in command(launcher="population"))
+    local = command()
+    assert "hydra/launcher=local" in local and not any("max_members" in a for a in local)
+
+
+def test_max_members_is_refused_without_the_population_launcher(le):
+    with pytest.raises(SystemExit):
+        le.parse_args(["--max-members", "8"])
+    with pytest.raises(SystemExit):
+        le.parse_args(["--launcher", "population", "--max-members", "0"])
+    assert le.parse_args(["--launcher", "population", "--max-members", "8"]).max_members == 8
