@@ -12,6 +12,11 @@ For each learner and K, in a fresh interpreter:
   traffic (Adam reads p, g, m, v and writes p, m, v; the Polyak step reads θ', θ and
   writes θ'; the gradient is written once: 44 bytes per float32 parameter) at the
   bandwidth of an in-place ``lerp_`` over 64 MB measured in the same process.
+- ``cold bmm GFLOP/s`` and ``× cold floor``: the same product, its operands drawn in turn
+  from 256 MB of them, so that each product reads them from memory as the update's do (an
+  update touches every weight of K members several times between reuses); the floor with
+  the products at that rate. The issue's goal is against the floor above; this one says
+  how much of the gap is the operands' trip from memory.
 - ``member-steps/s``: the population's training loop (act, env step, buffer, one update
   per member per env step) in steady state, K × env steps per second; with
   ``--side-by-side N``, N such populations run at once in their own processes (as
@@ -27,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import platform
 import statistics
@@ -82,13 +88,26 @@ def synced(f: Any, device: torch.device) -> Any:
     return g
 
 
+COLD_BYTES = 256 * 2**20
+"""Operands a cold product cycles through: past this CPU's caches (and a GPU's L2)."""
+
+
 def bmm_rate(k: int, batch: int, dtype: torch.dtype, width: int = 256,
-             device: torch.device | str = "cpu") -> float:
-    """GFLOP/s of (k, batch, width) × (k, width, width) products (the update's shape)."""
+             device: torch.device | str = "cpu", cold: bool = False) -> float:
+    """GFLOP/s of (k, batch, width) × (k, width, width) products (the update's shape);
+    ``cold``: each product on the next of as many operand pairs as fill
+    :data:`COLD_BYTES`, so they come from memory rather than from the caches."""
     device = torch.device(device)
-    x = torch.randn(k, batch, width, device=device).to(dtype)
-    w = torch.randn(k, width, width, device=device).to(dtype)
-    s = profiling.median_chunks(synced(lambda: torch.bmm(x, w), device), max(10, 200 // k), 5)
+    pair_bytes = k * (batch + width) * width * torch.finfo(dtype).bits // 8
+    n = max(1, COLD_BYTES // pair_bytes) if cold else 1
+    xs = [torch.randn(k, batch, width, device=device).to(dtype) for _ in range(n)]
+    ws = [torch.randn(k, width, width, device=device).to(dtype) for _ in range(n)]
+    turn = itertools.count()
+
+    def product() -> None:
+        i = next(turn) % n
+        torch.bmm(xs[i], ws[i])
+    s = profiling.median_chunks(synced(product, device), max(10, 200 // k), 5)
     return 2 * k * batch * width * width / s / 1e9
 
 
@@ -127,15 +146,19 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
     flops = gemm_flops(update_gemms(algo, OBS, ACT, a.actor_hidden, critic, a.batch_size))
     dtype = torch.bfloat16 if spec.get("precision") == "bf16" else torch.float32
     rate = bmm_rate(k, a.batch_size, dtype, device=device)
+    cold = bmm_rate(k, a.batch_size, dtype, device=device, cold=True)
     gbps = bandwidth(device)
     # Every trained tensor (SAC: log α too), one member's row of each stack.
     n_params = sum(p[0].numel() for ps in learner.params.values() for p in ps)
-    rec.update(update_gflop=flops / 1e9, bmm_gflops=rate, bandwidth_gbps=gbps,
+    rec.update(update_gflop=flops / 1e9, bmm_gflops=rate, bmm_cold_gflops=cold,
+               bandwidth_gbps=gbps,
                params_per_member=n_params,
                product_floor_ms=1e3 * flops / (rate * 1e9),
                optimiser_floor_ms=1e3 * ADAM_POLYAK_BYTES * n_params / (gbps * 1e9))
     rec["floor_ms_per_member"] = rec["product_floor_ms"] + rec["optimiser_floor_ms"]
     rec["x_floor"] = rec["update_ms_per_member"] / rec["floor_ms_per_member"]
+    rec["cold_floor_ms_per_member"] = 1e3 * flops / (cold * 1e9) + rec["optimiser_floor_ms"]
+    rec["x_cold_floor"] = rec["update_ms_per_member"] / rec["cold_floor_ms_per_member"]
 
     # -- the whole loop in steady state
     warm, timed = spec["loop_warmup"], spec["loop_steps"]
@@ -179,7 +202,8 @@ HEAD = (("algo", "algo", "s"), ("K", "K", "d"), ("processes", "procs", "d"),
         ("update_ms_per_member", "update ms/member", ".2f"),
         ("floor_ms_per_member", "floor ms/member", ".2f"), ("x_floor", "× floor", ".2f"),
         ("product_floor_ms", "products", ".2f"), ("optimiser_floor_ms", "optimiser", ".2f"),
-        ("bmm_gflops", "bmm GFLOP/s", ".0f"), ("loop_act_ms", "act ms/member-step", ".3f"))
+        ("bmm_gflops", "bmm GFLOP/s", ".0f"), ("bmm_cold_gflops", "cold bmm GFLOP/s", ".0f"),
+        ("x_cold_floor", "× cold floor", ".2f"), ("loop_act_ms", "act ms/member-step", ".3f"))
 
 
 def table(records: list[dict[str, Any]]) -> str:

@@ -24,9 +24,14 @@ def test_a_population_record_has_its_update_its_floor_and_its_loop() -> None:
     rec = bench.measure(_spec("egac"))
     for key in ("update_ms_per_member", "floor_ms_per_member", "x_floor", "product_floor_ms",
                 "optimiser_floor_ms", "bmm_gflops", "bandwidth_gbps", "member_steps_per_s",
-                "loop_act_ms", "loop_update_ms"):
+                "loop_act_ms", "loop_update_ms", "bmm_cold_gflops", "cold_floor_ms_per_member",
+                "x_cold_floor"):
         assert math.isfinite(rec[key]) and rec[key] > 0, key
     assert rec["floor_ms_per_member"] == rec["product_floor_ms"] + rec["optimiser_floor_ms"]
+    # The cold floor: the same products at the cold rate, the same optimiser bytes.
+    cold_products = rec["product_floor_ms"] * rec["bmm_gflops"] / rec["bmm_cold_gflops"]
+    assert math.isclose(rec["cold_floor_ms_per_member"],
+                        cold_products + rec["optimiser_floor_ms"], rel_tol=1e-9)
     # 16-16 actor, 16 | 16 -> 16 critic: the parameters the floor's optimiser bytes count.
     actor = 9 * 16 + 16 + 16 * 16 + 16 + 16 * 3 + 3
     critic = (9 * 16 + 16) + (3 * 16 + 16) + (32 * 16 + 16) + (16 * 1 + 1)
