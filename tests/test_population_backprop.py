@@ -1,19 +1,25 @@
 """The population update's hand-written gradients (egac/population/backprop.py) against
 autograd's on the same stacked networks, bit for bit: the critic's (Eq. 7) and the actor's
 through the Eg-ac blend (Eq. 8-9), with and without the critic's bound, with empty critic
-branches."""
+branches; TD3's and SAC's twin critics on their solo losses (fp32 and bf16), and TD3's actor
+on its first critic, with and without the arc guide."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 from torch import Tensor
-from torch.func import functional_call, grad_and_value
+from torch.func import functional_call, grad_and_value, vmap
 
+from egac.algos import sac, td3
+from egac.algos.functional import in_precision
 from egac.algos.td3 import compute_q_target
 from egac.buffer import Batch
 from egac.compose import compose_config
+from egac.population import backprop
 from egac.population.learner import PopulationLearner, guide_inputs, stacked_module
+from egac.population.sac import make_population_learner
+from egac.population.stacked import scored
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -110,3 +116,104 @@ def test_hand_written_actor_gradients_equal_autograds(variant: str, guided: bool
         assert g.shape == w.shape and g.is_contiguous(), name
         assert w.abs().max() > 0, name
         torch.testing.assert_close(g, w, rtol=0, atol=0, msg=name)
+
+
+# --------------------------------------------------------------- TD3 and SAC: twin critics
+def _stacked_members(algo: str, variant: str):
+    """A TD3 or SAC population of three members (distinct seeds and learning rates) with
+    weights moved off their initial values."""
+    cfgs = [compose_config([f"+algo={algo}", *SMALL, *VARIANTS[variant], f"seed={s}",
+                            f"algo.lr_critic={lr}"])
+            for s, lr in ((1, 1e-3), (2, 3e-4), (3, 1e-4))]
+    pop = make_population_learner(cfgs, 9, 3, 0.05, torch.device("cpu"), "bmm")
+    gen = torch.Generator().manual_seed(7)
+    for ps in (pop.params["actor"], pop.params["critic"]):
+        for p in ps:
+            p.add_(0.2 * torch.randn(p.shape, generator=gen))
+    return pop
+
+
+@pytest.mark.parametrize(("variant", "precision"), [
+    ("branches", "fp32"), ("unbounded", "fp32"), ("raw_state", "fp32"), ("branches", "bf16")])
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_hand_written_twin_critic_gradients_equal_autograds_of_the_solo_loss(
+        algo: str, variant: str, precision: str) -> None:
+    """bf16: the products in bfloat16, as the stacked network runs them under autocast
+    (:func:`egac.algos.functional.in_precision`, what the population ran before). The TD3
+    population uses these gradients; SAC's keeps autograd's (egac/population/stacked.py),
+    so its case checks the function's ``scale`` alone."""
+    pop = _stacked_members(algo, variant)
+    batch = _batch()
+    y = -torch.rand(3, 16, generator=torch.Generator().manual_seed(3))
+    loss_q = {"td3": td3.compute_loss_q, "sac": sac.compute_loss_q}[algo]
+    names = pop.param_names["critic"]
+    module = stacked_module(pop.bases[0].networks["critic"], pop.k)
+
+    def total(pc: list[Tensor]) -> tuple[Tensor, Tensor]:  # the code this replaced
+        critic = in_precision(lambda *x: functional_call(
+            module, dict(zip(names, pc, strict=True)), x), precision, torch.device("cpu"))
+        q1, q2 = critic(batch.obs, batch.action)
+        losses = vmap(lambda q1, q2, y: loss_q(scored(q1, q2), batch, y))(q1, q2, y)
+        return losses.sum(), losses.detach()
+
+    want, (_, want_losses) = grad_and_value(total, has_aux=True)(list(pop.params["critic"]))
+    dt = torch.bfloat16 if precision == "bf16" else torch.float32
+    got, losses = backprop.twin_critic_grads(pop._critic_specs, list(pop.params["critic"]),
+                                             batch.obs, batch.action, y,
+                                             {"td3": 1.0, "sac": 0.5}[algo], dt)
+    torch.testing.assert_close(losses, want_losses, rtol=0, atol=0)
+    assert len(got) == len(want) == len(names)
+    for name, g, w in zip(names, got, want, strict=True):
+        assert g.shape == w.shape and g.is_contiguous(), name
+        assert w.abs().max() > 0, name
+        torch.testing.assert_close(g, w, rtol=0, atol=0, msg=name)
+
+
+@pytest.mark.parametrize("guided", [True, False])
+def test_hand_written_td3_actor_gradients_equal_autograds_on_the_first_critic(
+        guided: bool) -> None:
+    if guided:  # Eg-TD3: the arc guide on TD3, member 2 past its cutoff
+        cfgs = [compose_config(["+algo=td3", "algo.guide=arc", *SMALL, *VARIANTS["branches"],
+                                *m]) for m in MEMBERS]
+        pop = make_population_learner(cfgs, 9, 3, 0.05, torch.device("cpu"), "bmm")
+    else:
+        pop = _stacked_members("td3", "branches")
+    batch = _batch()
+    tin = pop.guide_inputs(batch, 10, [True] * 3) if guided else ()
+    if guided:
+        assert tin[2].tolist() == [True, True, False]
+    names_a, names_c = pop.param_names["actor"], pop.param_names["critic"]
+    pc = [p.detach() for p in pop.params["critic"]]
+    actor_m = stacked_module(pop.bases[0].networks["actor"], pop.k)
+    q1 = {n.removeprefix("q1."): p for n, p in zip(names_c, pc, strict=True)
+          if n.startswith("q1.")}
+    q1_m = stacked_module(pop.bases[0].networks["critic"].q1, pop.k)
+    obs = batch.obs
+
+    def total(pa: list[Tensor]) -> tuple[Tensor, Tensor]:  # the code this replaced
+        a = functional_call(actor_m, dict(zip(names_a, pa, strict=True)), (obs,))
+        q = functional_call(q1_m, q1, (obs, pop.blended(obs, a, tin)))
+        losses = vmap(lambda q: td3.compute_loss_pi(scored(q), scored(q), obs))(q)
+        return losses.sum(), losses.detach()
+
+    want, (_, want_losses) = grad_and_value(total, has_aux=True)(list(pop.params["actor"]))
+    transform = (lambda mu: pop.blended(obs, mu, tin)) if tin else None
+    got, losses = backprop.actor_grads(pop._actor_spec, pop._critic_specs[0],
+                                       list(pop.params["actor"]), pc, obs, transform)
+    torch.testing.assert_close(losses, want_losses, rtol=0, atol=0)
+    for name, g, w in zip(names_a, got, want, strict=True):
+        assert g.shape == w.shape and g.is_contiguous(), name
+        assert w.abs().max() > 0, name
+        torch.testing.assert_close(g, w, rtol=0, atol=0, msg=name)
+
+
+def test_only_fp32_td3_populations_write_their_gradients_out() -> None:
+    """Where the written-out gradients give the compiled update autograd's bits (TD3 in
+    fp32); SAC, and TD3 in bf16, keep autograd's (egac/population/stacked.py)."""
+    def pop(algo: str, *extra: str):
+        cfgs = [compose_config([f"+algo={algo}", *SMALL, f"seed={s}", *extra]) for s in (1, 2)]
+        return make_population_learner(cfgs, 9, 3, 0.05, torch.device("cpu"), "bmm")
+
+    assert pop("td3").written_out
+    assert not pop("td3", "algo.precision=bf16").written_out
+    assert not pop("sac").written_out

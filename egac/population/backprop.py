@@ -110,13 +110,16 @@ class CriticSpec:
     n_params: int
 
     @classmethod
-    def of(cls, critic: nn.Module, names: Sequence[str]) -> CriticSpec:
+    def of(cls, critic: nn.Module, names: Sequence[str], prefix: str = "") -> CriticSpec:
+        """``critic``'s layers in ``names``, where its parameters are named ``prefix`` +
+        the critic's own names (``"q1."``: the first of a
+        :class:`~egac.nets.TwinCritic`'s, whose list ``names`` is)."""
         if not isinstance(critic, Critic):
             raise TypeError(f"hand-written backward: a Critic, got {type(critic).__name__}")
-        return cls(_linear_indices(critic.state_branch, "state_branch", names),
-                   _linear_indices(critic.action_branch, "action_branch", names),
-                   _linear_indices(critic.joint, "joint", names),
-                   _linear_indices(critic.head, "head", names)[0], critic.obs_scale,
+        return cls(_linear_indices(critic.state_branch, f"{prefix}state_branch", names),
+                   _linear_indices(critic.action_branch, f"{prefix}action_branch", names),
+                   _linear_indices(critic.joint, f"{prefix}joint", names),
+                   _linear_indices(critic.head, f"{prefix}head", names)[0], critic.obs_scale,
                    critic.action_scale, critic.q_bound, len(names))
 
 
@@ -191,6 +194,27 @@ def critic_grads(spec: CriticSpec, pc: Sequence[Tensor], obs: Tensor, action: Te
     grads: list[Tensor] = [None] * spec.n_params  # type: ignore[list-item]
     _critic_backward(spec, tapes, t, d * (2.0 / d.shape[-1]), dt, grads)
     return grads, losses
+
+
+def twin_critic_grads(specs: tuple[CriticSpec, CriticSpec], pc: Sequence[Tensor],
+                      obs: Tensor, action: Tensor, q_target: Tensor, scale: float = 1.0,
+                      dt: torch.dtype = torch.float32) -> tuple[list[Tensor], Tensor]:
+    """∇ of the twin critics' loss, ``scale`` · [(1/B) Σ (Q₁ − y)² + (1/B) Σ (Q₂ − y)²]
+    (TD3's :func:`~egac.algos.td3.compute_loss_q`: ``scale`` 1; SAC's
+    :func:`~egac.algos.sac.compute_loss_q`: 0.5), with respect to every member's weights
+    of both critics ``pc`` (a :class:`~egac.nets.TwinCritic`'s list, ``specs`` where each
+    critic's layers are in it), and the ``(K,)`` losses, each computed as the solo loss
+    is. Each critic's gradient is the one :func:`critic_grads` forms for it, from
+    ∂L/∂Qᵢ = 2·scale·(Qᵢ − y)/B, autograd's bits for these losses."""
+    grads: list[Tensor] = [None] * specs[0].n_params  # type: ignore[list-item]
+    means = []
+    for spec in specs:
+        q, t, tapes = _critic_forward(spec, pc, obs, action, dt)
+        d = q - q_target
+        means.append(d.pow(2).mean(-1))
+        _critic_backward(spec, tapes, t, d * (2.0 * scale / d.shape[-1]), dt, grads)
+    losses = means[0] + means[1]
+    return grads, (losses if scale == 1.0 else scale * losses)
 
 
 def actor_grads(actor: ActorSpec, critic: CriticSpec, pa: Sequence[Tensor],

@@ -14,9 +14,15 @@ and :func:`egac.evaluate.load_policy` load.
 The batched update runs the networks' own forward with every ``nn.Linear`` a batched
 product (:func:`~egac.population.learner.stacked_module`), and the solo losses vmapped over
 the members' network outputs (:func:`scored`), their sum differentiated (the members'
-gradients are independent). Adam and the Polyak step are masked: an inactive member — one
-warming up to its own ``learning_starts``, or frozen after a failure — draws nothing, and
-its parameters, targets, Adam moments and step counts are left exactly as they were
+gradients are independent) — but for TD3 in fp32, whose critic and actor gradients are
+written out (:func:`egac.population.backprop.twin_critic_grads`,
+:func:`egac.population.backprop.actor_grads`: autograd's bits, in the weights' own layout,
+which Adam reads at the speed of its arithmetic). Elsewhere they stay autograd's: written
+out the same way, SAC's compiled update (fp32) and TD3's in bf16 came out different in the
+last bits (Inductor fuses those graphs differently), so their runs would no longer be the
+ones recorded before. Adam and the Polyak step are masked: an inactive member — one warming
+up to its own ``learning_starts``, or frozen after a failure — draws nothing, and its
+parameters, targets, Adam moments and step counts are left exactly as they were
 (``torch.where`` over the ``(K,)`` mask, so that a NaN member's gradients cannot leak in).
 With the arc guide (Eg-SAC, Eg-TD3), the actor loss scores the blend μ(s) ⊕ E(s) of each
 member whose guide is on (:meth:`StackedMembers.blended`), its a^E and η drawn as its solo
@@ -41,6 +47,8 @@ from egac.algos.guided import Guided
 from egac.buffer import Batch
 from egac.checks import ConfigError
 from egac.config import Config, make_learner
+from egac.nets import TwinCritic
+from egac.population import backprop
 from egac.population.learner import (
     MaskCache,
     act_one_by_one,
@@ -82,6 +90,11 @@ class StackedMembers:
     """
 
     ALGO: ClassVar[str]
+    CRITIC_LOSS_SCALE: ClassVar[float | None] = None
+    """Where set, the solo twin-critic loss is ``scale`` · (MSE₁ + MSE₂) and, in fp32, the
+    critic step's gradients are written out for it
+    (:func:`egac.population.backprop.twin_critic_grads`); None: autograd differentiates
+    the solo loss (:meth:`critic_step`)."""
 
     def __init__(self, cfgs: Sequence[Config], obs_dim: int, act_dim: int,
                  action_bound: float, device: torch.device, impl: str = "bmm") -> None:
@@ -136,6 +149,16 @@ class StackedMembers:
         (:class:`~egac.algos.guided.GuideBlend`; None without the arc guide)."""
         self.mask = MaskCache(self.device)
         """Members' ``active`` as a ``(K,)`` device mask, None when all are."""
+        twin = first.networks["critic"]
+        if not isinstance(twin, TwinCritic):
+            raise TypeError(f"a {self.ALGO} population: twin critics, got "
+                            f"{type(twin).__name__}")
+        names = self.param_names["critic"]
+        self._critic_specs = (backprop.CriticSpec.of(twin.q1, names, "q1."),
+                              backprop.CriticSpec.of(twin.q2, names, "q2."))
+        self._dt = torch.bfloat16 if self.precision == "bf16" else torch.float32
+        self.written_out = self.CRITIC_LOSS_SCALE is not None and self.precision == "fp32"
+        """Whether the update's gradients are written out (module doc): TD3 in fp32."""
 
     def add_group(self, name: str, per_member: list[list[Tensor]],
                   opts: Sequence[Adam] | None, lrs: Sequence[float]) -> None:
@@ -196,16 +219,28 @@ class StackedMembers:
     def critic_step(self, loss_q: Callable[..., Tensor], batch: Batch, q_target: Tensor,
                     mask: Tensor | None) -> Tensor:
         """One Adam step of the active members' twin critics on the solo loss
-        ``loss_q(critic, batch, y)`` (TD3's or SAC's ``compute_loss_q``), vmapped over the
-        members' values from the stacked critic; returns the ``(K,)`` losses."""
+        ``loss_q(critic, batch, y)`` (TD3's or SAC's ``compute_loss_q``) to the TD target
+        ``q_target`` ``(K, B)``; returns the ``(K,)`` losses. Where :attr:`written_out`
+        (TD3 in fp32), the gradients of that loss are written out
+        (:func:`egac.population.backprop.twin_critic_grads`); elsewhere autograd
+        differentiates ``loss_q`` vmapped over the members' values from the stacked
+        critic."""
+        pc = [p.detach() for p in self.params["critic"]]
+        if self.written_out:
+            assert self.CRITIC_LOSS_SCALE is not None
+            grads, losses = backprop.twin_critic_grads(
+                self._critic_specs, pc, batch.obs, batch.action, q_target,
+                self.CRITIC_LOSS_SCALE)
+            self.adam("critic", grads, mask)
+            return losses
+
         def critic_total(pc: list[Tensor]) -> tuple[Tensor, Tensor]:
             q1, q2 = self.network("critic", pc)(batch.obs, batch.action)
             losses = vmap(lambda q1, q2, y: loss_q(scored(q1, q2), batch, y))(
                 q1, q2, q_target)
             return losses.sum(), losses.detach()
 
-        grads, (_, losses) = grad_and_value(critic_total, has_aux=True)(
-            [p.detach() for p in self.params["critic"]])
+        grads, (_, losses) = grad_and_value(critic_total, has_aux=True)(pc)
         self.adam("critic", grads, mask)
         return losses
 

@@ -7,8 +7,10 @@ exploration noise from its own generator) and a member's checkpoint is its solo
 
 The update of all members is :meth:`egac.algos.td3.TD3._update` over the stacked tensors:
 the TD target by the solo :func:`~egac.algos.td3.compute_q_target` (it broadcasts over the
-member axis), the solo losses (:func:`~egac.algos.td3.compute_loss_q` on the twin
-critics, :func:`~egac.algos.td3.compute_loss_pi` on the first) vmapped over the members.
+member axis); the gradients of the solo losses (:func:`~egac.algos.td3.compute_loss_q` on
+the twin critics, :func:`~egac.algos.td3.compute_loss_pi` on the first) in fp32 written out
+by egac/population/backprop.py, bit for bit autograd's, in the weights' own layout; in bf16
+autograd's of the losses vmapped over the members (egac/population/stacked.py says why).
 What stays per member in Python: the target smoothing draw from the member's generator,
 and the delayed step — member k's actor and targets step on its own updates
 ``policy_delay``, 2·``policy_delay``, … (the delay is shared, but members that started
@@ -29,6 +31,7 @@ from egac.algos.functional import Step, in_precision
 from egac.algos.td3 import TD3, compute_loss_pi, compute_loss_q, compute_q_target
 from egac.buffer import Batch
 from egac.config import Config
+from egac.population import backprop
 from egac.population.stacked import StackedMembers, scored
 
 
@@ -44,6 +47,7 @@ class PopulationTD3(StackedMembers):
     """
 
     ALGO = "td3"
+    CRITIC_LOSS_SCALE = 1.0  # compute_loss_q: MSE₁ + MSE₂
 
     def __init__(self, cfgs: Sequence[Config], obs_dim: int, act_dim: int,
                  action_bound: float, device: torch.device, impl: str = "bmm") -> None:
@@ -55,17 +59,36 @@ class PopulationTD3(StackedMembers):
         self._bound = first.action_bound
         self._smoothing = first._smoothing_std > 0.0
         self._last_actor_loss = torch.zeros(self.k, device=device)
+        self._actor_spec = backprop.ActorSpec.of(first.networks["actor"],
+                                                 self.param_names["actor"])
         self._step = Step(self._update, "population TD3 update", cfgs[0].algo.compile)
 
-    def _first_critic(self) -> Any:
-        """The first critic of every member as it is now (after its step): it alone scores
-        the actor (Fujimoto et al.)."""
+    def _actor_grads(self, obs: Tensor, tin: tuple[Tensor, ...]
+                     ) -> tuple[list[Tensor], Tensor]:
+        """∇ of Eq. 8-9 on the first critic as it is after its step (Fujimoto et al.),
+        through the blend where the guide is on, and the ``(K,)`` losses: written out
+        (backprop.py) where :attr:`written_out`, else autograd of the solo
+        :func:`~egac.algos.td3.compute_loss_pi` vmapped over the members."""
+        pa = [p.detach() for p in self.params["actor"]]
+        pc = [p.detach() for p in self.params["critic"]]
+        if self.written_out:
+            transform = (lambda mu: self.blended(obs, mu, tin)) if tin else None
+            return backprop.actor_grads(self._actor_spec, self._critic_specs[0], pa, pc, obs,
+                                        transform)
         names = self.param_names["critic"]
-        q1 = {n.removeprefix("q1."): p.detach()
-              for n, p in zip(names, self.params["critic"], strict=True) if n.startswith("q1.")}
+        q1 = {n.removeprefix("q1."): p for n, p in zip(names, pc, strict=True)
+              if n.startswith("q1.")}
         module = self.stacked["critic"].q1
-        return in_precision(lambda obs, action: functional_call(module, q1, (obs, action)),
-                            self.precision, self.device)
+        critic = in_precision(lambda obs, action: functional_call(module, q1, (obs, action)),
+                              self.precision, self.device)
+
+        def actor_total(pa: list[Tensor]) -> tuple[Tensor, Tensor]:
+            q = critic(obs, self.blended(obs, self.network("actor", pa)(obs), tin))
+            losses = vmap(lambda q: compute_loss_pi(scored(q), scored(q), obs))(q)
+            return losses.sum(), losses.detach()
+
+        grads, (_, loss_pi) = grad_and_value(actor_total, has_aux=True)(pa)
+        return grads, loss_pi
 
     def _update(self, actor_step: bool, obs: Tensor, action: Tensor, reward: Tensor,
                 next_obs: Tensor, terminated: Tensor, smoothing: Tensor | None,
@@ -85,15 +108,7 @@ class PopulationTD3(StackedMembers):
         loss_q = self.critic_step(compute_loss_q, batch, q_target, mask)
         if not actor_step:
             return {"critic_loss": loss_q}
-        critic = self._first_critic()
-
-        def actor_total(pa: list[Tensor]) -> tuple[Tensor, Tensor]:
-            q = critic(obs, self.blended(obs, self.network("actor", pa)(obs), tin))
-            losses = vmap(lambda q: compute_loss_pi(scored(q), scored(q), obs))(q)
-            return losses.sum(), losses.detach()
-
-        grads, (_, loss_pi) = grad_and_value(actor_total, has_aux=True)(
-            [p.detach() for p in self.params["actor"]])
+        grads, loss_pi = self._actor_grads(obs, tin)
         self.adam("actor", grads, actor_mask)
         self.soft_update(("actor", "critic"), actor_mask)
         return {"critic_loss": loss_q, "actor_loss": loss_pi}
