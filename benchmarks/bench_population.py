@@ -11,7 +11,9 @@ For each learner and K, in a fresh interpreter:
   (K, batch, 256) × (K, 256, 256) in the update's precision — plus the optimiser's memory
   traffic (Adam reads p, g, m, v and writes p, m, v; the Polyak step reads θ', θ and
   writes θ'; the gradient is written once: 44 bytes per float32 parameter) at the
-  bandwidth of an in-place ``lerp_`` over 64 MB measured in the same process.
+  bandwidth of an in-place ``lerp_`` over 64 MB measured in the same process. TD3's timed
+  updates take the actor step (its products, the actor's Adam, the Polyak steps) on
+  every ``policy_delay``-th update only, and its floor counts them so.
 - ``cold bmm GFLOP/s`` and ``× cold floor``: the same product, its operands drawn in turn
   from 256 MB of them, so that each product reads them from memory as the update's do (an
   update touches every weight of K members several times between reuses); the floor with
@@ -143,18 +145,28 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
     # -- its floor, from rates measured here
     critic = critic_layers(OBS, ACT, a.critic_state_hidden, a.critic_action_hidden,
                            a.critic_joint_hidden)
-    flops = gemm_flops(update_gemms(algo, OBS, ACT, a.actor_hidden, critic, a.batch_size))
+    gemms = [update_gemms(algo, OBS, ACT, a.actor_hidden, critic, a.batch_size, step)
+             for step in (True, False)]
+    # TD3: the timed updates take the actor step on every policy_delay-th one only.
+    delay = a.policy_delay if algo == "td3" else 1
+    flops = (gemm_flops(gemms[0]) + (delay - 1) * gemm_flops(gemms[1])) / delay
     dtype = torch.bfloat16 if spec.get("precision") == "bf16" else torch.float32
     rate = bmm_rate(k, a.batch_size, dtype, device=device)
     cold = bmm_rate(k, a.batch_size, dtype, device=device, cold=True)
     gbps = bandwidth(device)
     # Every trained tensor (SAC: log α too), one member's row of each stack.
     n_params = sum(p[0].numel() for ps in learner.params.values() for p in ps)
+    # Bytes per update: 44 per parameter, but TD3's actor Adam and both Polyak steps
+    # (12 of the 44: θ' read and written, θ read) run on the actor-step updates only.
+    n_critic = sum(p[0].numel() for p in learner.params["critic"])
+    opt_bytes = (ADAM_POLYAK_BYTES * n_params if delay == 1 else
+                 (ADAM_POLYAK_BYTES - 12) * n_critic
+                 + ((ADAM_POLYAK_BYTES - 12) * (n_params - n_critic) + 12 * n_params) / delay)
     rec.update(update_gflop=flops / 1e9, bmm_gflops=rate, bmm_cold_gflops=cold,
                bandwidth_gbps=gbps,
                params_per_member=n_params,
                product_floor_ms=1e3 * flops / (rate * 1e9),
-               optimiser_floor_ms=1e3 * ADAM_POLYAK_BYTES * n_params / (gbps * 1e9))
+               policy_delay=delay, optimiser_floor_ms=1e3 * opt_bytes / (gbps * 1e9))
     rec["floor_ms_per_member"] = rec["product_floor_ms"] + rec["optimiser_floor_ms"]
     rec["x_floor"] = rec["update_ms_per_member"] / rec["floor_ms_per_member"]
     rec["cold_floor_ms_per_member"] = 1e3 * flops / (cold * 1e9) + rec["optimiser_floor_ms"]

@@ -60,3 +60,16 @@ def test_populations_side_by_side_sum_their_member_steps_and_average_the_rest() 
     assert row["update_ms_per_member"] == 6.5
     assert "error" in bench.side_by_side([a, {**b, "error": "timed out after 9 s"}])
     assert bench.side_by_side([a]) == {**a, "member_steps_per_s_each": [100.0]}
+
+
+def test_a_td3_floor_counts_the_actor_step_on_every_policy_delay_th_update() -> None:
+    from egac.flops import critic_layers, gemm_flops, update_gemms
+
+    bench = load_benchmark("bench_population")
+    rec = bench.measure(_spec("td3"))
+    assert rec["policy_delay"] == 2 and math.isfinite(rec["x_floor"])
+    critic = critic_layers(9, 3, [16], [16], [16])
+    with_actor, without = (gemm_flops(update_gemms("td3", 9, 3, [16, 16], critic, 16, s))
+                           for s in (True, False))
+    assert with_actor > without
+    assert math.isclose(rec["update_gflop"] * 1e9, (with_actor + without) / 2, rel_tol=1e-12)
