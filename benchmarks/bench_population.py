@@ -56,8 +56,11 @@ from egac.population.sac import make_population_learner
 from egac.population.trainer import PopulationTrainer
 
 OBS, ACT = 9, 3
-ADAM_POLYAK_BYTES = 44
-"""Bytes moved per float32 parameter by one Adam step and one Polyak step (module doc)."""
+ADAM_BYTES, POLYAK_BYTES = 32, 12
+"""Bytes moved per float32 parameter by one Adam step (p, g, m, v read, p, m, v written,
+g written once by its product) and by one Polyak step (θ', θ read, θ' written)."""
+ADAM_POLYAK_BYTES = ADAM_BYTES + POLYAK_BYTES
+"""Both, per update (module doc)."""
 
 
 def _overrides(spec: dict[str, Any]) -> list[str]:
@@ -156,12 +159,11 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
     gbps = bandwidth(device)
     # Every trained tensor (SAC: log α too), one member's row of each stack.
     n_params = sum(p[0].numel() for ps in learner.params.values() for p in ps)
-    # Bytes per update: 44 per parameter, but TD3's actor Adam and both Polyak steps
-    # (12 of the 44: θ' read and written, θ read) run on the actor-step updates only.
+    # Bytes per update: the critic's Adam on every update; the other groups' Adam and the
+    # Polyak steps on every delay-th (TD3's actor-step updates; delay 1: 44 per parameter).
     n_critic = sum(p[0].numel() for p in learner.params["critic"])
-    opt_bytes = (ADAM_POLYAK_BYTES * n_params if delay == 1 else
-                 (ADAM_POLYAK_BYTES - 12) * n_critic
-                 + ((ADAM_POLYAK_BYTES - 12) * (n_params - n_critic) + 12 * n_params) / delay)
+    opt_bytes = (ADAM_BYTES * (n_critic + (n_params - n_critic) / delay)
+                 + POLYAK_BYTES * n_params / delay)
     rec.update(update_gflop=flops / 1e9, bmm_gflops=rate, bmm_cold_gflops=cold,
                bandwidth_gbps=gbps,
                params_per_member=n_params,

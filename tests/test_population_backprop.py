@@ -158,7 +158,10 @@ def test_hand_written_twin_critic_gradients_equal_autograds_of_the_solo_loss(
 
     want, (_, want_losses) = grad_and_value(total, has_aux=True)(list(pop.params["critic"]))
     dt = torch.bfloat16 if precision == "bf16" else torch.float32
-    got, losses = backprop.twin_critic_grads(pop._critic_specs, list(pop.params["critic"]),
+    twin = pop.bases[0].networks["critic"]
+    specs = (backprop.CriticSpec.of(twin.q1, names, "q1."),
+             backprop.CriticSpec.of(twin.q2, names, "q2."))
+    got, losses = backprop.twin_critic_grads(specs, list(pop.params["critic"]),
                                              batch.obs, batch.action, y,
                                              {"td3": 1.0, "sac": 0.5}[algo], dt)
     torch.testing.assert_close(losses, want_losses, rtol=0, atol=0)

@@ -149,16 +149,16 @@ class StackedMembers:
         (:class:`~egac.algos.guided.GuideBlend`; None without the arc guide)."""
         self.mask = MaskCache(self.device)
         """Members' ``active`` as a ``(K,)`` device mask, None when all are."""
-        twin = first.networks["critic"]
-        if not isinstance(twin, TwinCritic):
-            raise TypeError(f"a {self.ALGO} population: twin critics, got "
-                            f"{type(twin).__name__}")
-        names = self.param_names["critic"]
-        self._critic_specs = (backprop.CriticSpec.of(twin.q1, names, "q1."),
-                              backprop.CriticSpec.of(twin.q2, names, "q2."))
-        self._dt = torch.bfloat16 if self.precision == "bf16" else torch.float32
         self.written_out = self.CRITIC_LOSS_SCALE is not None and self.precision == "fp32"
         """Whether the update's gradients are written out (module doc): TD3 in fp32."""
+        if self.written_out:
+            twin = first.networks["critic"]
+            if not isinstance(twin, TwinCritic):
+                raise TypeError(f"a {self.ALGO} population: twin critics, got "
+                                f"{type(twin).__name__}")
+            names = self.param_names["critic"]
+            self._critic_specs = (backprop.CriticSpec.of(twin.q1, names, "q1."),
+                                  backprop.CriticSpec.of(twin.q2, names, "q2."))
 
     def add_group(self, name: str, per_member: list[list[Tensor]],
                   opts: Sequence[Adam] | None, lrs: Sequence[float]) -> None:
