@@ -64,6 +64,7 @@ from torch import Tensor
 from tqdm import tqdm
 
 from egac.algos.base import Learner
+from egac.algos.functional import precision_warning
 from egac.buffer import ReplayBuffer
 from egac.checkpoint import (
     CHECKPOINT_DIR,
@@ -380,6 +381,9 @@ class Trainer:
             refuse_used_run_dir(self.run_dir)
         self.device = resolve_device(cfg.device)
         check_flush_denormal(cfg.flush_denormal)  # before any work; set by train()
+        slow = precision_warning(cfg.algo.precision, self.device)
+        if slow:
+            log.warning(slow)
         # Before any work: a run that cannot save must not train first and fail at step one
         # checkpoint_interval with an episodes.csv already written.
         check_writable(self.run_dir)

@@ -2,12 +2,19 @@
 autograd's on the same stacked networks, bit for bit: the critic's (Eq. 7) and the actor's
 through the Eg-ac blend (Eq. 8-9), with and without the critic's bound, with empty critic
 branches; TD3's and SAC's twin critics on their solo losses (fp32 and bf16), and TD3's actor
-on its first critic, with and without the arc guide."""
+on its first critic, with and without the arc guide.
+
+Bit for bit where :data:`conftest.BIT_EQUAL_PATHS` (torch's AVX-512 CPU kernels, on which
+this was built). With the AVX2 kernels the float32 products ``gᵀx`` and autograd's
+``(xᵀg)ᵀ`` of the same numbers differ in their last bits (measured 2026-12-17, AMD EPYC
+Zen 1; the bf16 cases happened to agree), so there the gradients are held to rounding:
+:func:`_same_gradient`."""
 
 from __future__ import annotations
 
 import pytest
 import torch
+from conftest import BIT_EQUAL_PATHS
 from torch import Tensor
 from torch.func import functional_call, grad_and_value, vmap
 
@@ -22,6 +29,17 @@ from egac.population.sac import make_population_learner
 from egac.population.stacked import scored
 
 pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _same_gradient(got: Tensor, want: Tensor, name: str) -> None:
+    """Bit for bit where :data:`~conftest.BIT_EQUAL_PATHS`, else to float32 rounding: each
+    element within 1e-5 of its value plus 1e-6 of the tensor's largest (sums of a hundred
+    products, rounded in another order)."""
+    if BIT_EQUAL_PATHS:
+        torch.testing.assert_close(got, want, rtol=0, atol=0, msg=name)
+    else:
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6 * want.abs().max().item(),
+                                   msg=name)
 
 SMALL = ["device=cpu", "algo.actor_hidden=[24,16]", "algo.critic_joint_hidden=[20]",
          "algo.batch_size=16", "algo.compile=false"]
@@ -88,7 +106,7 @@ def test_hand_written_critic_gradients_equal_autograds(variant: str) -> None:
     for name, g, w in zip(pop.param_names["critic"], got, want, strict=True):
         assert g.shape == w.shape and g.is_contiguous(), name
         assert w.abs().max() > 0, name  # a gradient that is there to compare
-        torch.testing.assert_close(g, w, rtol=0, atol=0, msg=name)
+        _same_gradient(g, w, name)
 
 
 @pytest.mark.parametrize("variant", ["branches", "unbounded", "raw_action"])
@@ -115,7 +133,7 @@ def test_hand_written_actor_gradients_equal_autograds(variant: str, guided: bool
     for name, g, w in zip(pop.param_names["actor"], got, want, strict=True):
         assert g.shape == w.shape and g.is_contiguous(), name
         assert w.abs().max() > 0, name
-        torch.testing.assert_close(g, w, rtol=0, atol=0, msg=name)
+        _same_gradient(g, w, name)
 
 
 # --------------------------------------------------------------- TD3 and SAC: twin critics
@@ -169,7 +187,7 @@ def test_hand_written_twin_critic_gradients_equal_autograds_of_the_solo_loss(
     for name, g, w in zip(names, got, want, strict=True):
         assert g.shape == w.shape and g.is_contiguous(), name
         assert w.abs().max() > 0, name
-        torch.testing.assert_close(g, w, rtol=0, atol=0, msg=name)
+        _same_gradient(g, w, name)
 
 
 @pytest.mark.parametrize("guided", [True, False])
@@ -207,7 +225,7 @@ def test_hand_written_td3_actor_gradients_equal_autograds_on_the_first_critic(
     for name, g, w in zip(names_a, got, want, strict=True):
         assert g.shape == w.shape and g.is_contiguous(), name
         assert w.abs().max() > 0, name
-        torch.testing.assert_close(g, w, rtol=0, atol=0, msg=name)
+        _same_gradient(g, w, name)
 
 
 def test_only_fp32_td3_populations_write_their_gradients_out() -> None:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_population import TINY, _assert_same_run, _batch, _scalars, _solo
+from test_population import ALONE, TINY, _assert_same_run, _batch, _scalars, _solo
 
 from egac.algos.guided import Guided
 from egac.buffer import Batch
@@ -128,7 +128,8 @@ def test_a_guided_population_of_one_is_the_solo_run_bit_for_bit(algo: str, guide
     # test_population.py's test_population_of_one_is_the_solo_run).
     cfg = _cfgs(algo, guide)[1]
     train_population([cfg], [tmp_path / "pop"])
-    _assert_same_run(tmp_path / "pop", _solo(cfg, tmp_path / "solo"), param_atol=0.0)
+    # Bit for bit with the AVX-512 kernels, to rounding with the AVX2 ones (ALONE).
+    _assert_same_run(tmp_path / "pop", _solo(cfg, tmp_path / "solo"), **ALONE)
 
 
 def test_a_guided_sweep_through_the_launcher_trains_one_population_per_learner(

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 from test_population import (
+    ALONE,
     TINY,
     _assert_same_run,
     _batch,
@@ -119,7 +120,8 @@ TD3_RUNS = [["seed=4"], ["seed=9", "algo.lr_actor=3e-3", "algo.learning_starts=1
 def test_a_td3_population_of_one_is_the_solo_run_bit_for_bit(tmp_path: Path) -> None:
     cfg = compose_config(["+algo=td3", *TINY, *TD3_RUNS[0]])
     train_population([cfg], [tmp_path / "pop"])
-    _assert_same_run(tmp_path / "pop", _solo(cfg, tmp_path / "solo"), param_atol=0.0)
+    # Bit for bit with the AVX-512 kernels, to rounding with the AVX2 ones (ALONE).
+    _assert_same_run(tmp_path / "pop", _solo(cfg, tmp_path / "solo"), **ALONE)
 
 
 def test_td3_members_of_two_equal_their_solo_runs_and_load_as_solo_td3(

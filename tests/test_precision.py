@@ -29,7 +29,7 @@ from test_learning import assert_learned, train_and_compare
 from torch._dynamo.backends.common import aot_autograd
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from egac.algos.functional import autocast, in_precision
+from egac.algos.functional import autocast, in_precision, native_bf16, precision_warning
 from egac.algos.guide import ARCConfig
 from egac.checkpoint import load_checkpoint
 from egac.compose import compose_config
@@ -169,6 +169,44 @@ TINY = ["+algo=ddpg", "device=cpu", "threads=1", "train.progress_bar=false",
         "algo.critic_action_hidden=[32]", "algo.critic_joint_hidden=[32]",
         "algo.batch_size=32", "algo.learning_starts=64", "algo.buffer_size=1000",
         "algo.compile=false", "algo.precision=bf16"]
+
+
+def _cpu_units(monkeypatch: pytest.MonkeyPatch, amx: bool, avx512_bf16: bool) -> None:
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
+
+
+@pytest.mark.parametrize(("amx", "avx512_bf16", "native"),
+                         [(True, True, True), (True, False, True), (False, True, True),
+                          (False, False, False)])
+def test_bf16_counts_as_native_on_a_cpu_with_amx_or_avx512_bf16(
+        monkeypatch: pytest.MonkeyPatch, amx: bool, avx512_bf16: bool, native: bool) -> None:
+    _cpu_units(monkeypatch, amx, avx512_bf16)
+    assert native_bf16("cpu") is native
+    warning = precision_warning("bf16", "cpu")
+    assert (warning is None) is native
+    assert precision_warning("fp32", "cpu") is None  # fp32 is never the slow choice
+    if warning is not None:
+        # One line that says what is slow, why, that the run is still right, and what to set.
+        assert "\n" not in warning
+        for part in ("algo.precision=bf16", "no AMX or AVX-512 BF16", "emulated",
+                     "the run is correct", "algo.precision=fp32"):
+            assert part in warning, part
+
+
+def test_a_bf16_run_on_a_cpu_without_bf16_units_warns_and_still_trains(
+        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture,
+        tmp_path: Path) -> None:
+    _cpu_units(monkeypatch, amx=False, avx512_bf16=False)
+    with caplog.at_level("WARNING", logger="egac.trainer"):
+        result = Trainer(compose_config([*TINY, "train.total_steps=80"]), tmp_path / "a").train()
+    assert [r.getMessage() for r in caplog.records] == [precision_warning("bf16", "cpu")]
+    assert result.last_checkpoint is not None and result.last_checkpoint.exists()
+    caplog.clear()
+    _cpu_units(monkeypatch, amx=True, avx512_bf16=False)
+    with caplog.at_level("WARNING", logger="egac.trainer"):
+        Trainer(compose_config([*TINY, "train.total_steps=80"]), tmp_path / "b").train()
+    assert caplog.records == []
 
 
 def test_a_bf16_checkpoint_records_its_precision_and_resumes_exactly(tmp_path: Path) -> None:

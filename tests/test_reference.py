@@ -6,6 +6,10 @@ commit ec05839 (autograd + ``torch.optim.Adam``, ``algo.compile=false``) by
 actions of a sequence of ``act`` calls, and a short training run's episode returns and
 final parameters. The same config and seed must give the same numbers, to floating-point
 rounding, through the uncompiled and the compiled update alike.
+
+Those numbers are the AVX-512 kernels' (the Xeon they were recorded on); on a CPU with
+only AVX2 the same script on the same commit wrote ``reference_ec05839.avx2.pt``
+(2026-12-17, AMD EPYC Zen 1), which :func:`conftest.reference_file` picks there.
 """
 
 from __future__ import annotations
@@ -15,14 +19,14 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import load_file
+from conftest import CPU_KERNELS, load_file, reference_file
 
 HERE = Path(__file__).resolve().parent / "reference"
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 rec = load_file(HERE / "record.py", "reference_record")
-REF = torch.load(HERE / "reference_ec05839.pt", weights_only=True)
+REF = torch.load(reference_file(HERE / "reference_ec05839.pt"), weights_only=True)
 ALGOS = sorted(REF)
 
 
@@ -54,17 +58,25 @@ def test_actions_match_the_recorded_ones(algo: str) -> None:
         assert torch.equal(g, r), f"act call {i}"
 
 
+TRAIN_TOL = {"AVX512": (1e-4, 5e-3), "AVX2": (1e-3, 3e-2)}
+"""(episode-return tolerance, parameter tolerance) of the training run, by the kernels the
+reference was recorded with (:func:`conftest.reference_file`). Over the run's 400 updates
+Adam turns per-update rounding (1e-7) into up to ~lr per step where a gradient is itself
+rounding noise. Measured with the AVX-512 kernels: the rewrite within 1.5e-3 of the recorded
+parameters (the old implementation's own compiled update was 1.1e-2 away from its eager
+one on this run); with the AVX2 ones (AMD EPYC Zen 1, 2026-12-17), whose kernels round the
+rewrite's products and the old ones' apart more often: returns within 3.7e-4 relative,
+parameters within 1.7e-2."""
+
+
 @pytest.mark.parametrize("algo", ALGOS)
 def test_a_short_training_run_matches_the_recorded_one(algo: str) -> None:
     got, ref = rec.record_train(algo), REF[algo]["train"]
+    returns_tol, param_tol = TRAIN_TOL.get(CPU_KERNELS, TRAIN_TOL["AVX2"])
     assert torch.equal(got["episode_length"], ref["episode_length"])
-    close(got["episode_return"], ref["episode_return"], "episode returns", 1e-4)
-    # Over the run's 400 updates Adam turns per-update rounding (1e-7) into up to ~lr per
-    # step where a gradient is itself rounding noise. Measured: the rewrite is within 1.5e-3
-    # of the recorded parameters; the old implementation's own compiled update was 1.1e-2
-    # away from its eager one on this run.
+    close(got["episode_return"], ref["episode_return"], "episode returns", returns_tol)
     for k, v in ref["state"].items():
-        torch.testing.assert_close(got["state"][k], v, rtol=0, atol=5e-3, msg=k)
+        torch.testing.assert_close(got["state"][k], v, rtol=0, atol=param_tol, msg=k)
 
 
 CHECKPOINTS = torch.load(HERE / "learners_ec05839.pt", weights_only=True)

@@ -85,6 +85,35 @@ def in_precision(fn: Fn, precision: str, device: torch.device | str) -> Fn:
     return mixed  # type: ignore[return-value]
 
 
+def native_bf16(device: torch.device | str) -> bool:
+    """Whether ``device`` multiplies bfloat16 matrices in hardware: a CPU with AMX tiles or
+    AVX-512 BF16, a CUDA GPU that torch says supports bf16 (Ampere and later). Elsewhere
+    (an AVX2-only CPU, say) bf16 products are emulated and run several times slower than
+    float32 ones."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.get_device_capability(device) >= (8, 0)
+    if device.type != "cpu":
+        return True  # mps, xpu ...: not ours to judge
+    cpu = torch.cpu
+    return bool(cpu._is_amx_tile_supported() or cpu._is_avx512_bf16_supported())
+
+
+def precision_warning(precision: str, device: torch.device | str) -> str | None:
+    """A warning for ``algo.precision=bf16`` on a device without bf16 matrix units (None
+    where there is nothing to say): the run is correct there, only slower than fp32."""
+    if _checked(precision) != "bf16" or native_bf16(device):
+        return None
+    where = torch.device(device)
+    name = (torch.cuda.get_device_name(where) if where.type == "cuda"
+            else f"this CPU ({torch.backends.cpu.get_cpu_capability()}, no AMX or "
+                 "AVX-512 BF16)")
+    return (f"algo.precision=bf16 on {name}: its bf16 matrix products are emulated, "
+            "several times slower than float32 ones (benchmarks/RESULTS.md, \"bf16 without "
+            "bf16 hardware\"); the run is correct, only slow. Use algo.precision=fp32 here, "
+            "bf16 on a CPU with AMX or a GPU from Ampere on")
+
+
 def _checked(precision: str) -> str:
     if precision not in PRECISIONS:
         raise ValueError(f"precision: must be one of {', '.join(PRECISIONS)}, "

@@ -44,6 +44,7 @@ import pandas as pd
 import torch
 from torch import Tensor
 
+from egac.algos.functional import precision_warning
 from egac.checkpoint import (
     CheckpointError,
     check_compatible,
@@ -263,6 +264,9 @@ class PopulationTrainer:
             check_writable(d)
         self.device = resolve_device(cfg.device)
         check_flush_denormal(cfg.flush_denormal)  # shared by all (check_population)
+        slow = precision_warning(cfg.algo.precision, self.device)  # shared too
+        if slow:
+            log.warning(slow)
         self.trees = [to_primitive(c) for c in self.cfgs]
         self.env = make_population_env(self.cfgs, self.device)
         self.n = cfg.env.num_envs
