@@ -209,6 +209,19 @@ def test_a_bf16_run_on_a_cpu_without_bf16_units_warns_and_still_trains(
     assert caplog.records == []
 
 
+def test_a_bf16_population_on_a_cpu_without_bf16_units_warns_once_and_trains(
+        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture,
+        tmp_path: Path) -> None:
+    from egac.population.trainer import train_population
+    _cpu_units(monkeypatch, amx=False, avx512_bf16=False)
+    cfgs = [compose_config([*TINY, "train.total_steps=80", f"seed={s}"]) for s in (0, 1)]
+    with caplog.at_level("WARNING", logger="egac.population"):
+        results = train_population(cfgs, [tmp_path / "m0", tmp_path / "m1"])
+    assert [r.getMessage() for r in caplog.records
+            if r.name.startswith("egac.population")] == [precision_warning("bf16", "cpu")]
+    assert all(r.last_checkpoint is not None and r.last_checkpoint.exists() for r in results)
+
+
 def test_a_bf16_checkpoint_records_its_precision_and_resumes_exactly(tmp_path: Path) -> None:
     full = Trainer(compose_config([*TINY, "train.total_steps=200"]), tmp_path / "a").train()
     mid = tmp_path / "a" / "checkpoints" / "step_000000100.pt"

@@ -87,7 +87,7 @@ def in_precision(fn: Fn, precision: str, device: torch.device | str) -> Fn:
 
 def native_bf16(device: torch.device | str) -> bool:
     """Whether ``device`` multiplies bfloat16 matrices in hardware: a CPU with AMX tiles or
-    AVX-512 BF16, a CUDA GPU that torch says supports bf16 (Ampere and later). Elsewhere
+    AVX-512 BF16, a CUDA GPU of compute capability 8.0 or more (Ampere and later). Elsewhere
     (an AVX2-only CPU, say) bf16 products are emulated and run several times slower than
     float32 ones."""
     device = torch.device(device)
