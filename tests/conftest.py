@@ -64,7 +64,11 @@ ATen's kernels for each block matrix products and reductions their own way, so t
 float32 arithmetic rounds differently from one to the other, and numbers recorded on
 one are not the other's bit for bit."""
 
-BIT_EQUAL_PATHS = CPU_KERNELS == "AVX512"
+FIRST_KERNELS = "AVX512"
+"""The kernels of the CPU on which the references were first recorded and the bit-for-bit
+claims established."""
+
+BIT_EQUAL_PATHS = CPU_KERNELS == FIRST_KERNELS
 """Where two code paths of the same arithmetic are bit for bit equal: a population of one
 and its solo run (``baddbmm`` over a member axis of one against ``addmm``), the
 hand-written gradients ``gᵀx`` and autograd's ``(xᵀg)ᵀ``. Both hold with the AVX-512
@@ -78,7 +82,7 @@ def reference_file(path: Path) -> Path:
     itself for ``AVX512`` (where each was first recorded), ``<stem>.<kernels>.pt`` beside it
     for others (the same recording script on the same old commit, run on such a CPU); a
     missing one is an error that says how to record it."""
-    if CPU_KERNELS == "AVX512":
+    if CPU_KERNELS == FIRST_KERNELS:
         return path
     other = path.with_name(f"{path.stem}.{CPU_KERNELS.lower()}{path.suffix}")
     if not other.exists():

@@ -72,7 +72,7 @@ parameters within 1.7e-2."""
 @pytest.mark.parametrize("algo", ALGOS)
 def test_a_short_training_run_matches_the_recorded_one(algo: str) -> None:
     got, ref = rec.record_train(algo), REF[algo]["train"]
-    returns_tol, param_tol = TRAIN_TOL.get(CPU_KERNELS, TRAIN_TOL["AVX2"])
+    returns_tol, param_tol = TRAIN_TOL[CPU_KERNELS]  # one per reference_file's kernels
     assert torch.equal(got["episode_length"], ref["episode_length"])
     close(got["episode_return"], ref["episode_return"], "episode returns", returns_tol)
     for k, v in ref["state"].items():
