@@ -57,38 +57,76 @@ def one_thread() -> Iterator[None]:
     torch.set_num_threads(n)
 
 
-CPU_KERNELS = torch.backends.cpu.get_cpu_capability()
-"""Which of torch's CPU kernels run here: ``AVX512`` (the Sapphire Rapids Xeon the project
-was built on), ``AVX2`` (an AMD EPYC of the Zen 1 generation, 2026-12-17) ... MKL's and
-ATen's kernels for each block matrix products and reductions their own way, so the same
-float32 arithmetic rounds differently from one to the other, and numbers recorded on
-one are not the other's bit for bit."""
+def _cpu_vendor() -> str:
+    """The CPU's ``vendor_id`` (``GenuineIntel``, ``AuthenticAMD``) from /proc/cpuinfo;
+    ``unknown`` where there is none to read."""
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("vendor_id"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown"
 
-FIRST_KERNELS = "AVX512"
-"""The kernels of the CPU on which the references were first recorded and the bit-for-bit
+
+CPU = f"{_cpu_vendor()} {torch.backends.cpu.get_cpu_capability()}"
+"""This machine: its vendor and torch's CPU kernels (``get_cpu_capability``), e.g.
+``GenuineIntel AVX512``."""
+
+NUMERICS: dict[str, str] = {
+    # The Sapphire Rapids Xeon the project was built on: the first recordings.
+    "GenuineIntel AVX512": "intel-avx512",
+    # AMD EPYC Zen 1 (AVX2 only, 2026-12-17), where the *.amd.pt references were recorded.
+    "AuthenticAMD AVX2": "amd",
+    # AMD EPYC Zen 4 (AVX-512 with BF16, no AMX, 2026-12-20): with torch's AVX512 kernels
+    # it gives Zen 1's numbers, not the Xeon's — every bit-for-bit test passes against
+    # the *.amd.pt references and none against the Xeon's (29 failed).
+    "AuthenticAMD AVX512": "amd",
+}
+"""Which recorded numbers each kind of CPU measured so far reproduces bit for bit. The same
+float32 arithmetic rounds differently from one kind to the other because the matrix
+products and reductions are blocked differently. The AMD machines agree with each other
+whichever of torch's own kernels run (AVX2 on Zen 1, AVX512 on Zen 4), which puts the
+difference from the Xeon in MKL, which picks its code path by vendor as well as by
+instruction set."""
+
+CPU_NUMERICS = NUMERICS.get(CPU)
+"""This machine's entry of :data:`NUMERICS`; ``None`` on a kind of CPU not measured yet."""
+
+FIRST_NUMERICS = "intel-avx512"
+"""The numerics of the CPU on which the references were first recorded and the bit-for-bit
 claims established."""
 
-BIT_EQUAL_PATHS = CPU_KERNELS == FIRST_KERNELS
+BIT_EQUAL_PATHS = CPU_NUMERICS == FIRST_NUMERICS
 """Where two code paths of the same arithmetic are bit for bit equal: a population of one
 and its solo run (``baddbmm`` over a member axis of one against ``addmm``), the
-hand-written gradients ``gᵀx`` and autograd's ``(xᵀg)ᵀ``. Both hold with the AVX-512
-kernels; with the AVX2 ones each pair differs in the last bits of some products (measured
-2026-12-17 on an AMD EPYC, Zen 1), so there the tests hold such pairs to rounding — the
-tolerance a member inside a population of several is held to — and say so."""
+hand-written gradients ``gᵀx`` and autograd's ``(xᵀg)ᵀ``. Both hold on the Xeon; on the
+AMD CPUs each pair differs in the last bits of some products (measured 2026-12-17 on Zen 1
+and 2026-12-20 on Zen 4), so there, and on any CPU not measured yet, the tests hold such
+pairs to rounding — the tolerance a member inside a population of several is held to —
+and say so."""
 
 
 def reference_file(path: Path) -> Path:
-    """The reference recorded on CPUs with this machine's :data:`CPU_KERNELS`: ``path``
-    itself for ``AVX512`` (where each was first recorded), ``<stem>.<kernels>.pt`` beside it
-    for others (the same recording script on the same old commit, run on such a CPU); a
-    missing one is an error that says how to record it."""
-    if CPU_KERNELS == FIRST_KERNELS:
+    """The reference recorded on a CPU with this machine's :data:`CPU_NUMERICS`: ``path``
+    itself for the Xeon's (where each was first recorded), ``<stem>.<numerics>.pt`` beside
+    it for others (the same recording script on the same old commit, run on such a CPU); a
+    CPU not in :data:`NUMERICS` or a missing file is an error that says how to record one."""
+    if CPU_NUMERICS == FIRST_NUMERICS:
         return path
-    other = path.with_name(f"{path.stem}.{CPU_KERNELS.lower()}{path.suffix}")
+    if CPU_NUMERICS is None:
+        raise FileNotFoundError(
+            f"no reference for {path.name} on this CPU ({CPU}): tests/conftest.py's NUMERICS "
+            f"does not know whether it reproduces the numbers of one it lists. Run the "
+            f"tests/reference/record*.py script on the commit that the reference's test "
+            f"module names, compare with the references there and add the CPU to NUMERICS "
+            f"(a new entry and <stem>.<entry>{path.suffix} where none match)")
+    other = path.with_name(f"{path.stem}.{CPU_NUMERICS}{path.suffix}")
     if not other.exists():
         raise FileNotFoundError(
-            f"{other.name}: no reference recorded on a CPU with torch's {CPU_KERNELS} kernels "
-            f"(the numbers of {path.name} are the AVX512 kernels' and differ here in the last "
-            "bits); record it on such a CPU with the tests/reference/record*.py script and on the "
-            "commit that the reference's test module names")
+            f"{other.name}: no reference recorded on a CPU with the {CPU_NUMERICS!r} numerics "
+            f"({CPU}; the numbers of {path.name} are the Xeon's and differ here in the last "
+            "bits); record it on such a CPU with the tests/reference/record*.py script and on "
+            "the commit that the reference's test module names")
     return other

@@ -2,8 +2,8 @@
 
 ``+algo=egac`` is DDPG + the ``arc`` guide: it must compute, bit for bit, what Eg-ac
 computed before the refactor (``tests/reference/egac_6d4fc21.pt``, recorded by
-``tests/reference/record_egac.py`` on commit 6d4fc21; ``egac_6d4fc21.avx2.pt`` on a CPU
-with only AVX2, picked there by :func:`conftest.reference_file`). The population part
+``tests/reference/record_egac.py`` on commit 6d4fc21; ``egac_6d4fc21.amd.pt`` on an AMD
+CPU, picked there by :func:`conftest.reference_file`). The population part
 holds bit for bit only where :data:`conftest.BIT_EQUAL_PATHS` (:data:`POPULATION_RTOL`).
 """
 
@@ -63,7 +63,7 @@ def test_egac_training_runs_are_bit_for_bit_the_recorded_ones(run: str) -> None:
 
 
 POPULATION_RTOL = 5e-2
-"""Without :data:`~conftest.BIT_EQUAL_PATHS` (an AVX2 CPU): the recorded population's
+"""Without :data:`~conftest.BIT_EQUAL_PATHS` (an AMD CPU): the recorded population's
 gradients came from autograd, today's are written out (egac/population/backprop.py), equal
 to rounding there but not bit for bit, and the 600 steps of the recorded run grow that
 rounding into episode returns up to 2.2% apart (measured 2026-12-17, AMD EPYC Zen 1) and

@@ -153,9 +153,9 @@ def _solo(cfg, run_dir: Path) -> Path:
 ALONE: dict[str, float] = ({"param_atol": 0.0} if BIT_EQUAL_PATHS
                            else {"param_atol": 5e-3, "eval_rtol": 2e-2})
 """:func:`_assert_same_run`'s tolerances for a SAC, TD3 or guided population of one
-against its solo run: bit for bit with torch's AVX-512 kernels; with the AVX2 ones the
-batched products over a member axis of one and the solo ones differ in the last bits
-(measured 2026-12-17, AMD EPYC Zen 1: SAC's final parameters by 6e-7), so there such a
+against its solo run: bit for bit on the Xeon; on the AMD CPUs the batched products over a
+member axis of one and the solo ones differ in the last bits (measured 2026-12-17 on an
+EPYC Zen 1: SAC's final parameters by 6e-7; the same on a Zen 4), so there such a
 population of one is held to the DDPG one's tolerances."""
 
 
@@ -163,7 +163,7 @@ def test_population_of_one_is_the_solo_run(tmp_path: Path) -> None:
     cfg = compose_config(["+algo=ddpg", *TINY, "seed=4"])
     (result,) = train_population([cfg], [tmp_path / "pop"])
     assert result.last_checkpoint is not None and result.episodes > 0
-    # With the AVX2 kernels the final evaluation's error came out 1% apart (0.2171 against
+    # On the AMD CPUs the final evaluation's error came out 1% apart (0.2171 against
     # 0.2149 m), within what a member of K > 1 is allowed.
     _assert_same_run(tmp_path / "pop", _solo(cfg, tmp_path / "solo"),
                      eval_rtol=ALONE.get("eval_rtol", 2e-3))

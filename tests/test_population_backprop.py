@@ -4,10 +4,10 @@ through the Eg-ac blend (Eq. 8-9), with and without the critic's bound, with emp
 branches; TD3's and SAC's twin critics on their solo losses (fp32 and bf16), and TD3's actor
 on its first critic, with and without the arc guide.
 
-Bit for bit where :data:`conftest.BIT_EQUAL_PATHS` (torch's AVX-512 CPU kernels, on which
-this was built). With the AVX2 kernels the float32 products ``gᵀx`` and autograd's
-``(xᵀg)ᵀ`` of the same numbers differ in their last bits (measured 2026-12-17, AMD EPYC
-Zen 1; the bf16 cases happened to agree), so there the gradients are held to rounding:
+Bit for bit where :data:`conftest.BIT_EQUAL_PATHS` (the Xeon on which this was built). On
+the AMD CPUs the float32 products ``gᵀx`` and autograd's ``(xᵀg)ᵀ`` of the same numbers
+differ in their last bits (measured 2026-12-17 on an EPYC Zen 1 and 2026-12-20 on a Zen 4;
+the bf16 cases happened to agree), so there the gradients are held to rounding:
 :func:`_same_gradient`."""
 
 from __future__ import annotations

@@ -128,7 +128,7 @@ def test_a_guided_population_of_one_is_the_solo_run_bit_for_bit(algo: str, guide
     # test_population.py's test_population_of_one_is_the_solo_run).
     cfg = _cfgs(algo, guide)[1]
     train_population([cfg], [tmp_path / "pop"])
-    # Bit for bit with the AVX-512 kernels, to rounding with the AVX2 ones (ALONE).
+    # Bit for bit on the Xeon, to rounding on the AMD CPUs (ALONE).
     _assert_same_run(tmp_path / "pop", _solo(cfg, tmp_path / "solo"), **ALONE)
 
 

@@ -160,7 +160,7 @@ def test_a_population_trainer_of_sac_configs_trains_sac_members(tmp_path: Path) 
 def test_a_sac_population_of_one_is_the_solo_run_bit_for_bit(tmp_path: Path) -> None:
     cfg = compose_config(["+algo=sac", *TINY, *SAC_RUNS[0]])
     train_population([cfg], [tmp_path / "pop"])
-    # Bit for bit with the AVX-512 kernels, to rounding with the AVX2 ones (ALONE).
+    # Bit for bit on the Xeon, to rounding on the AMD CPUs (ALONE).
     _assert_same_run(tmp_path / "pop", _solo(cfg, tmp_path / "solo"), **ALONE)
 
 

@@ -120,7 +120,7 @@ TD3_RUNS = [["seed=4"], ["seed=9", "algo.lr_actor=3e-3", "algo.learning_starts=1
 def test_a_td3_population_of_one_is_the_solo_run_bit_for_bit(tmp_path: Path) -> None:
     cfg = compose_config(["+algo=td3", *TINY, *TD3_RUNS[0]])
     train_population([cfg], [tmp_path / "pop"])
-    # Bit for bit with the AVX-512 kernels, to rounding with the AVX2 ones (ALONE).
+    # Bit for bit on the Xeon, to rounding on the AMD CPUs (ALONE).
     _assert_same_run(tmp_path / "pop", _solo(cfg, tmp_path / "solo"), **ALONE)
 
 

@@ -7,9 +7,9 @@ actions of a sequence of ``act`` calls, and a short training run's episode retur
 final parameters. The same config and seed must give the same numbers, to floating-point
 rounding, through the uncompiled and the compiled update alike.
 
-Those numbers are the AVX-512 kernels' (the Xeon they were recorded on); on a CPU with
-only AVX2 the same script on the same commit wrote ``reference_ec05839.avx2.pt``
-(2026-12-17, AMD EPYC Zen 1), which :func:`conftest.reference_file` picks there.
+Those numbers are the Xeon's (the CPU they were recorded on); on an AMD CPU the same
+script on the same commit wrote ``reference_ec05839.amd.pt`` (2026-12-17, EPYC Zen 1; a
+Zen 4 reproduces it), which :func:`conftest.reference_file` picks there.
 """
 
 from __future__ import annotations
@@ -17,9 +17,10 @@ from __future__ import annotations
 import io
 from pathlib import Path
 
+import conftest
 import pytest
 import torch
-from conftest import CPU_KERNELS, load_file, reference_file
+from conftest import CPU_NUMERICS, load_file, reference_file
 
 HERE = Path(__file__).resolve().parent / "reference"
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
@@ -58,21 +59,21 @@ def test_actions_match_the_recorded_ones(algo: str) -> None:
         assert torch.equal(g, r), f"act call {i}"
 
 
-TRAIN_TOL = {"AVX512": (1e-4, 5e-3), "AVX2": (1e-3, 3e-2)}
+TRAIN_TOL = {"intel-avx512": (1e-4, 5e-3), "amd": (1e-3, 3e-2)}
 """(episode-return tolerance, parameter tolerance) of the training run, by the kernels the
-reference was recorded with (:func:`conftest.reference_file`). Over the run's 400 updates
+reference was recorded on (:func:`conftest.reference_file`). Over the run's 400 updates
 Adam turns per-update rounding (1e-7) into up to ~lr per step where a gradient is itself
-rounding noise. Measured with the AVX-512 kernels: the rewrite within 1.5e-3 of the recorded
+rounding noise. Measured on the Xeon: the rewrite within 1.5e-3 of the recorded
 parameters (the old implementation's own compiled update was 1.1e-2 away from its eager
-one on this run); with the AVX2 ones (AMD EPYC Zen 1, 2026-12-17), whose kernels round the
-rewrite's products and the old ones' apart more often: returns within 3.7e-4 relative,
-parameters within 1.7e-2."""
+one on this run); on the AMD CPUs (EPYC Zen 1, 2026-12-17; Zen 4, 2026-12-20), whose
+kernels round the rewrite's products and the old ones' apart more often: returns within
+3.7e-4 relative, parameters within 1.7e-2."""
 
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_a_short_training_run_matches_the_recorded_one(algo: str) -> None:
     got, ref = rec.record_train(algo), REF[algo]["train"]
-    returns_tol, param_tol = TRAIN_TOL[CPU_KERNELS]  # one per reference_file's kernels
+    returns_tol, param_tol = TRAIN_TOL[CPU_NUMERICS]  # one per reference_file's numerics
     assert torch.equal(got["episode_length"], ref["episode_length"])
     close(got["episode_return"], ref["episode_return"], "episode returns", returns_tol)
     for k, v in ref["state"].items():
@@ -98,3 +99,21 @@ def test_checkpoints_of_the_old_learners_load_and_continue(algo: str) -> None:
     state = rec.learner_state(learner)
     for k, v in old["final"].items():
         close(state[k], v, k, 1e-5)
+
+
+@pytest.mark.parametrize("numerics", sorted(set(conftest.NUMERICS.values())))
+@pytest.mark.parametrize("name", ["reference_ec05839.pt", "egac_6d4fc21.pt"])
+def test_every_kind_of_cpu_listed_has_its_references(name: str, numerics: str,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    # A CPU kind added to NUMERICS without its recordings would fail only on such a CPU.
+    monkeypatch.setattr(conftest, "CPU_NUMERICS", numerics)
+    assert reference_file(HERE / name).is_file()
+    assert torch.load(reference_file(HERE / name), weights_only=True)
+
+
+def test_a_cpu_not_measured_yet_is_told_how_to_record_its_references(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(conftest, "CPU_NUMERICS", None)
+    monkeypatch.setattr(conftest, "CPU", "HygonGenuine AVX2")
+    with pytest.raises(FileNotFoundError, match="HygonGenuine AVX2.*record.*NUMERICS"):
+        reference_file(HERE / "reference_ec05839.pt")

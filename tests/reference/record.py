@@ -13,8 +13,9 @@ and Eg-ac (guided, then past the cutoff), built with a fixed seed:
 ``reference_ec05839.pt`` beside this file was written by this script on commit 3131a4f
 (the learners of ec05839, before the single-update rewrite), with the autograd +
 ``torch.optim.Adam`` update (``algo.compile=false``). tests/test_reference.py compares
-the current learners with it. ``reference_ec05839.avx2.pt`` is the same script on
-3665594 (3131a4f and this script), run on an AVX2-only CPU (AMD EPYC Zen 1, 2026-12-17):
+the current learners with it. ``reference_ec05839.amd.pt`` is the same script on
+3665594 (3131a4f and this script), run on an AMD EPYC Zen 1 (AVX2 only, 2026-12-17; run
+again on a Zen 4 with AVX-512 on 2026-12-20, it wrote the same file bit for bit):
 ``PYTHONPATH=<that checkout> python tests/reference/record.py OUT.pt``, with the
 checkout's ``conf`` linked as ``egac/conf`` so that its own configs load.
 """

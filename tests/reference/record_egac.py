@@ -14,9 +14,10 @@ config (tiny networks, uncompiled updates):
 ``egac_6d4fc21.pt`` beside this file was written by this script on commit 6d4fc21, before
 Eg-ac became DDPG + the ``arc`` guide of :mod:`egac.algos.guided`;
 tests/test_guided.py asserts that the current code gives the same numbers bit for bit.
-``egac_6d4fc21.avx2.pt``: the same, on 1235388 (6d4fc21 and this script), run on an
-AVX2-only CPU (AMD EPYC Zen 1, 2026-12-17), whose kernels round differently
-(tests/conftest.py ``reference_file``).
+``egac_6d4fc21.amd.pt``: the same, on 1235388 (6d4fc21 and this script), run on an AMD
+EPYC Zen 1 (AVX2 only, 2026-12-17), whose kernels round differently (tests/conftest.py
+``NUMERICS``); run again on a Zen 4 with AVX-512 (2026-12-20), it wrote the same numbers
+bit for bit.
 """
 
 from __future__ import annotations
