@@ -36,7 +36,6 @@ import argparse
 import dataclasses
 import itertools
 import json
-import platform
 import statistics
 import subprocess
 import sys
@@ -48,7 +47,7 @@ from typing import Any
 
 import torch
 
-from egac import profiling
+from egac import profiling, provenance
 from egac.buffer import Batch
 from egac.compose import compose_config
 from egac.flops import critic_layers, gemm_flops, update_gemms
@@ -259,8 +258,7 @@ def main() -> None:
                             text=True).stdout.strip()
     meta = {"command": "python benchmarks/bench_population.py " + " ".join(sys.argv[1:]),
             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit,
-            "machine": f"{platform.processor() or platform.machine()}, "
-                       f"{len(__import__('os').sched_getaffinity(0))} cores",
+            "machine": provenance.machine_summary(),
             "torch": torch.__version__}
     records = []
     for algo in args.algos.split(","):

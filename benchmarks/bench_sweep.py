@@ -30,7 +30,6 @@ import argparse
 import itertools
 import json
 import os
-import platform
 import shlex
 import subprocess
 import sys
@@ -45,7 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_population import ADAM_POLYAK_BYTES, bandwidth, bmm_rate
 
-from egac import analysis
+from egac import analysis, provenance
 from egac.compose import compose_config
 from egac.flops import critic_layers, gemm_flops, update_gemms
 
@@ -148,7 +147,7 @@ def main() -> None:
     record: dict[str, Any] = {
         "command": "python benchmarks/bench_sweep.py " + shlex.join(sys.argv[1:]),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit,
-        "machine": f"{platform.processor() or platform.machine()}, {cores()} cores",
+        "machine": provenance.machine_summary(),
         "torch": torch.__version__, "runs": args.runs, "steps": args.steps,
         "extra": args.extra, "processes": args.processes, "wall_s": {}}
     dirs = {}

@@ -55,6 +55,33 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def cpu_kind() -> str:
+    """What decides a CPU's float arithmetic and bf16 speed, in one string: vendor, family
+    and model (``/proc/cpuinfo``), torch's CPU kernels and the bf16 matrix units, e.g.
+    ``AuthenticAMD 25/17, torch AVX512 kernels, bf16 units avx512_bf16``. Virtual machines
+    often name only ``AMD EPYC`` as the model, which says neither."""
+    import torch
+
+    fields: dict[str, str] = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            key = key.strip()
+            if key in ("vendor_id", "cpu family", "model") and key not in fields:
+                fields[key] = value.strip()
+            if not line.strip() and fields:
+                break  # the first processor's block is enough
+    except OSError:
+        pass
+    cpu = torch.cpu
+    units = [name for name, has in (("amx", cpu._is_amx_tile_supported()),
+                                    ("avx512_bf16", cpu._is_avx512_bf16_supported())) if has]
+    where = (f"{fields.get('vendor_id', platform.machine())} "
+             f"{fields.get('cpu family', '?')}/{fields.get('model', '?')}")
+    return (f"{where}, torch {torch.backends.cpu.get_cpu_capability()} kernels, "
+            f"bf16 units {'+'.join(units) or 'none'}")
+
+
 def usable_cores() -> int:
     """Cores this process may run on (its affinity mask; all of them where unknown)."""
     if hasattr(os, "sched_getaffinity"):
@@ -63,14 +90,15 @@ def usable_cores() -> int:
 
 
 def machine_info() -> dict[str, Any]:
-    """Flat record fields: ``cpu_model``, ``cores`` (usable), ``threads`` (torch's
-    intra-op threads now), ``loadavg`` (1 min; None where unknown), ``torch``,
-    ``gymnasium``, ``python`` and ``date`` (UTC, ISO 8601)."""
+    """Flat record fields: ``cpu_model``, ``cpu_kind`` (:func:`cpu_kind`), ``cores``
+    (usable), ``threads`` (torch's intra-op threads now), ``loadavg`` (1 min; None where
+    unknown), ``torch``, ``gymnasium``, ``python`` and ``date`` (UTC, ISO 8601)."""
     import gymnasium
     import torch
 
     return {
         "cpu_model": cpu_model(),
+        "cpu_kind": cpu_kind(),
         "cores": usable_cores(),
         "threads": torch.get_num_threads(),
         "loadavg": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None,
@@ -82,11 +110,13 @@ def machine_info() -> dict[str, Any]:
 
 
 def machine_summary() -> str:
-    """One line: CPU, cores (usable), OS, Python, torch, and the CUDA device if any."""
+    """One line: CPU (:func:`cpu_kind` too), cores (usable), OS, Python, torch, and the
+    CUDA device if any."""
     import torch
 
     info = machine_info()
-    text = (f"{info['cpu_model']}, {os.cpu_count()} cores ({info['cores']} usable), "
+    text = (f"{info['cpu_model']} ({cpu_kind()}), {os.cpu_count()} cores "
+            f"({info['cores']} usable), "
             f"{platform.system()} {platform.release()}, Python {info['python']}, "
             f"torch {info['torch']}")
     if torch.cuda.is_available():

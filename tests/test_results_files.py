@@ -49,3 +49,22 @@ def test_relative_path_is_relative_inside_the_repo_only(tmp_path: Path) -> None:
     assert relative_path(tmp_path) == tmp_path.resolve().as_posix()
     assert ABSOLUTE.search('"/work/main/runs/a"') and ABSOLUTE.search(r"at C:\Users\me")
     assert not ABSOLUTE.search("Eg-ac / DDPG, 120 steps/s, https://arxiv.org/abs/1")
+
+
+def test_the_machine_summary_names_the_cpu_kind_that_decides_its_numbers() -> None:
+    # Three CPUs have run this project (RESULTS.md); a VM's model name ("AMD EPYC") alone
+    # does not tell a Zen 1 from a Zen 4, nor whether bf16 products run in hardware.
+    import torch
+
+    from egac.algos.functional import native_bf16
+    from egac.provenance import cpu_kind, machine_info, machine_summary
+
+    kind = cpu_kind()
+    assert f"torch {torch.backends.cpu.get_cpu_capability()} kernels" in kind
+    assert kind.endswith("bf16 units none") != native_bf16("cpu")
+    if Path("/proc/cpuinfo").exists():
+        vendor = next(line.split(":", 1)[1].strip()
+                      for line in Path("/proc/cpuinfo").read_text().splitlines()
+                      if line.startswith("vendor_id"))
+        assert kind.startswith(vendor + " ")
+    assert kind in machine_summary() and machine_info()["cpu_kind"] == kind
