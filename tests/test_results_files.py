@@ -62,9 +62,9 @@ def test_the_machine_summary_names_the_cpu_kind_that_decides_its_numbers() -> No
     kind = cpu_kind()
     assert f"torch {torch.backends.cpu.get_cpu_capability()} kernels" in kind
     assert kind.endswith("bf16 units none") != native_bf16("cpu")
-    if Path("/proc/cpuinfo").exists():
-        vendor = next(line.split(":", 1)[1].strip()
-                      for line in Path("/proc/cpuinfo").read_text().splitlines()
-                      if line.startswith("vendor_id"))
+    info = Path("/proc/cpuinfo")
+    vendor = next((line.split(":", 1)[1].strip() for line in info.read_text().splitlines()
+                   if line.startswith("vendor_id")), None) if info.exists() else None
+    if vendor is not None:  # x86 Linux; elsewhere cpu_kind names the platform instead
         assert kind.startswith(vendor + " ")
     assert kind in machine_summary() and machine_info()["cpu_kind"] == kind
