@@ -177,10 +177,17 @@ def test_learners_share_the_compiled_graph_and_keep_their_own_state() -> None:
         torch.testing.assert_close(state(b)[k], v, rtol=1e-5, atol=1e-6, msg=k)
 
 
-def test_more_graphs_than_dynamos_default_limit_still_compile() -> None:
+def test_more_graphs_than_dynamos_default_limit_still_compile(
+        monkeypatch: pytest.MonkeyPatch) -> None:
     # Each batch shape is a graph of its own, shared by all DDPG learners of the process;
     # dynamo's default limit of 8 per code object would fail the ninth (fullgraph) and
-    # silently leave a notebook or test session on the uncompiled update.
+    # silently leave a notebook or test session on the uncompiled update. The limit is
+    # dynamo's, whichever backend compiles the captured graphs: the "eager" backend
+    # (dynamo's capture and guards, no Inductor codegen) keeps the ten graphs from taking
+    # ~3 min of C++ compiles on a slow CPU (with RECOMPILE_LIMIT = 8 this fails the same).
+    compile_ = torch.compile
+    monkeypatch.setattr(torch, "compile", lambda fn, *, options=None, **kw: compile_(
+        fn, backend="eager", **kw))
     tiny = {**NETS, "actor_hidden": [8], "critic_state_hidden": [], "critic_action_hidden": [],
             "critic_joint_hidden": [8], "batch_size": 8, "learning_starts": 8}
     for n in range(9, 19):
