@@ -44,15 +44,33 @@ def code_version(root: Path = ROOT) -> str | None:
     return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
+def _cpuinfo() -> dict[str, str]:
+    """The first processor's fields of ``/proc/cpuinfo`` (``vendor_id``, ``cpu family``,
+    ``model``, ``model name`` ...); empty where there is none to read."""
+    fields: dict[str, str] = {}
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return fields
+    for line in text.splitlines():
+        if not line.strip():
+            if fields:
+                break  # the first processor's block is enough
+            continue
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    return fields
+
+
 def cpu_model() -> str:
     """The CPU's model name (``/proc/cpuinfo``; the platform's name elsewhere)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    return _cpuinfo().get("model name") or platform.processor() or platform.machine()
+
+
+def cpu_vendor() -> str | None:
+    """The CPU's ``vendor_id`` (``GenuineIntel``, ``AuthenticAMD``); None where
+    ``/proc/cpuinfo`` has none (not Linux, or not x86)."""
+    return _cpuinfo().get("vendor_id")
 
 
 def cpu_kind() -> str:
@@ -62,21 +80,11 @@ def cpu_kind() -> str:
     often name only ``AMD EPYC`` as the model, which says neither."""
     import torch
 
-    fields: dict[str, str] = {}
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            key = key.strip()
-            if key in ("vendor_id", "cpu family", "model") and key not in fields:
-                fields[key] = value.strip()
-            if not line.strip() and fields:
-                break  # the first processor's block is enough
-    except OSError:
-        pass
+    fields = _cpuinfo()
     cpu = torch.cpu
     units = [name for name, has in (("amx", cpu._is_amx_tile_supported()),
                                     ("avx512_bf16", cpu._is_avx512_bf16_supported())) if has]
-    where = (f"{fields.get('vendor_id', platform.machine())} "
+    where = (f"{fields.get('vendor_id') or platform.machine()} "
              f"{fields.get('cpu family', '?')}/{fields.get('model', '?')}")
     return (f"{where}, torch {torch.backends.cpu.get_cpu_capability()} kernels, "
             f"bf16 units {'+'.join(units) or 'none'}")
@@ -115,7 +123,7 @@ def machine_summary() -> str:
     import torch
 
     info = machine_info()
-    text = (f"{info['cpu_model']} ({cpu_kind()}), {os.cpu_count()} cores "
+    text = (f"{info['cpu_model']} ({info['cpu_kind']}), {os.cpu_count()} cores "
             f"({info['cores']} usable), "
             f"{platform.system()} {platform.release()}, Python {info['python']}, "
             f"torch {info['torch']}")

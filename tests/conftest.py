@@ -12,6 +12,8 @@ from types import ModuleType
 import pytest
 import torch
 
+from egac.provenance import cpu_vendor
+
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
@@ -57,20 +59,7 @@ def one_thread() -> Iterator[None]:
     torch.set_num_threads(n)
 
 
-def _cpu_vendor() -> str:
-    """The CPU's ``vendor_id`` (``GenuineIntel``, ``AuthenticAMD``) from /proc/cpuinfo;
-    ``unknown`` where there is none to read."""
-    try:
-        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
-            for line in f:
-                if line.startswith("vendor_id"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown"
-
-
-CPU = f"{_cpu_vendor()} {torch.backends.cpu.get_cpu_capability()}"
+CPU = f"{cpu_vendor() or 'unknown'} {torch.backends.cpu.get_cpu_capability()}"
 """This machine: its vendor and torch's CPU kernels (``get_cpu_capability``), e.g.
 ``GenuineIntel AVX512``."""
 
@@ -87,9 +76,9 @@ NUMERICS: dict[str, str] = {
 """Which recorded numbers each kind of CPU measured so far reproduces bit for bit. The same
 float32 arithmetic rounds differently from one kind to the other because the matrix
 products and reductions are blocked differently. The AMD machines agree with each other
-whichever of torch's own kernels run (AVX2 on Zen 1, AVX512 on Zen 4), which puts the
-difference from the Xeon in MKL, which picks its code path by vendor as well as by
-instruction set."""
+whichever of torch's own kernels run (AVX2 on Zen 1, AVX512 on Zen 4), which points at
+MKL, which picks its code path by vendor as well as by instruction set, for the difference
+from the Xeon."""
 
 CPU_NUMERICS = NUMERICS.get(CPU)
 """This machine's entry of :data:`NUMERICS`; ``None`` on a kind of CPU not measured yet."""

@@ -60,8 +60,8 @@ def test_actions_match_the_recorded_ones(algo: str) -> None:
 
 
 TRAIN_TOL = {"intel-avx512": (1e-4, 5e-3), "amd": (1e-3, 3e-2)}
-"""(episode-return tolerance, parameter tolerance) of the training run, by the kernels the
-reference was recorded on (:func:`conftest.reference_file`). Over the run's 400 updates
+"""(episode-return tolerance, parameter tolerance) of the training run, by the numerics the
+reference was recorded with (:func:`conftest.reference_file`). Over the run's 400 updates
 Adam turns per-update rounding (1e-7) into up to ~lr per step where a gradient is itself
 rounding noise. Measured on the Xeon: the rewrite within 1.5e-3 of the recorded
 parameters (the old implementation's own compiled update was 1.1e-2 away from its eager

@@ -57,7 +57,7 @@ def test_the_machine_summary_names_the_cpu_kind_that_decides_its_numbers() -> No
     import torch
 
     from egac.algos.functional import native_bf16
-    from egac.provenance import cpu_kind, machine_info, machine_summary
+    from egac.provenance import cpu_kind, cpu_vendor, machine_info, machine_summary
 
     kind = cpu_kind()
     assert f"torch {torch.backends.cpu.get_cpu_capability()} kernels" in kind
@@ -65,6 +65,7 @@ def test_the_machine_summary_names_the_cpu_kind_that_decides_its_numbers() -> No
     info = Path("/proc/cpuinfo")
     vendor = next((line.split(":", 1)[1].strip() for line in info.read_text().splitlines()
                    if line.startswith("vendor_id")), None) if info.exists() else None
+    assert cpu_vendor() == vendor
     if vendor is not None:  # x86 Linux; elsewhere cpu_kind names the platform instead
         assert kind.startswith(vendor + " ")
     assert kind in machine_summary() and machine_info()["cpu_kind"] == kind
