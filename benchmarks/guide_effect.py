@@ -21,6 +21,13 @@ setting (the comparison's Eg-ac runs, group ``egac``)::
     python benchmarks/guide_effect.py runs/learning_efficiency/sweeps/{compare,\\
         ablation_eta_cap,ablation_theta_e} --threshold -8.492 --by variant
 
+A sweep over the cutoff itself takes ``--cutoff own``: each run's steps are counted from
+its own ``algo.arc.cutoff_step`` (read from its ``.hydra/config.yaml``), so every value is
+measured from where its guide stops::
+
+    python benchmarks/guide_effect.py runs/learning_efficiency/sweeps/{compare,\\
+        ablation_cutoff} --threshold -8.492 --by variant --cutoff own
+
 ``--json`` writes the numbers.
 """
 
@@ -34,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+import yaml
 
 from egac import analysis, provenance
 
@@ -64,6 +72,36 @@ def load_sweeps(paths: Sequence[Path]) -> analysis.SweepData:
                               joined("episodes"))
 
 
+def cutoff_arg(text: str) -> int | str:
+    """``--cutoff``: a step (>= 0) or ``own``."""
+    if text == "own":
+        return text
+    try:
+        step = int(text)
+    except ValueError:
+        step = -1
+    if step < 0:
+        raise argparse.ArgumentTypeError(
+            f"must be a step >= 0 or 'own' (each run's algo.arc.cutoff_step), got {text!r}")
+    return step
+
+
+def run_cutoffs(runs: pd.DataFrame) -> dict[str, int]:
+    """Each run's ``algo.arc.cutoff_step``, from its ``.hydra/config.yaml``."""
+    out: dict[str, int] = {}
+    for r in runs.itertuples(index=False):
+        cfg_file = Path(r.path) / ".hydra" / "config.yaml"
+        cfg = yaml.safe_load(cfg_file.read_text()) if cfg_file.exists() else None
+        step = (((cfg or {}).get("algo") or {}).get("arc") or {}).get("cutoff_step")
+        if step is None:
+            raise SystemExit(
+                f"guide_effect.py: --cutoff own: run {r.run!r} has no algo.arc.cutoff_step "
+                f"in {provenance.relative_path(cfg_file)} (not an Eg-ac run?); pass only "
+                "Eg-ac sweeps, or give the cutoff as a number (--cutoff 3000)")
+        out[r.run] = int(step)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("sweeps", type=Path, nargs="+", metavar="sweep")
@@ -72,7 +110,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                    help="group runs by algorithm or by swept overrides (default: %(default)s)")
     p.add_argument("--reference", default="egac",
                    help="the group the others are compared with (default: %(default)s)")
-    p.add_argument("--cutoff", type=int, default=3000, help="Eg-ac's algo.arc.cutoff_step")
+    p.add_argument("--cutoff", type=cutoff_arg, default=3000,
+                   help="Eg-ac's algo.arc.cutoff_step, or 'own': each run's own, for a sweep "
+                        "over the cutoff (default: %(default)s)")
     p.add_argument("--seeds", type=int, default=None, help="only seeds 0..S-1")
     p.add_argument("--reps", type=int, default=10_000)
     p.add_argument("--json", type=Path, default=None)
@@ -88,10 +128,18 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     windows = pd.cut(ep["step"], list(WINDOWS), right=False)
     by_window = ep.groupby([windows, "algo"], observed=True)["return"].mean().unstack("algo")
 
+    # Each run's cutoff: the one given, or (own) the run's own algo.arc.cutoff_step.
+    cutoff = (pd.Series(run_cutoffs(runs)) if args.cutoff == "own"
+              else pd.Series(args.cutoff, index=runs["run"]))
+    late = runs[cutoff[runs["run"]].to_numpy() >= runs["total_steps"].to_numpy()]["run"]
+    if len(late):
+        p.error(f"--cutoff {args.cutoff}: at or past the budget of {', '.join(late)}, so "
+                "their guide never stops; give a smaller cutoff or leave those runs out")
     after = analysis.SweepData(root=data.root, runs=runs, scalars=data.scalars.iloc[0:0],
-                               episodes=ep[ep["step"] >= args.cutoff])
+                               episodes=ep[ep["step"] >= ep["run"].map(cutoff)])
     per_run = analysis.steps_to_threshold(after, args.threshold)
-    per_run["steps"] -= args.cutoff  # steps after the cutoff (the budget too, if censored)
+    # Steps after the cutoff (the budget too, if censored).
+    per_run["steps"] -= per_run["run"].map(cutoff).to_numpy()
     agg = analysis.aggregate(per_run, "steps", reps=args.reps)
     out: dict[str, Any] = {
         "sweeps": [provenance.relative_path(x) for x in args.sweeps], "by": args.by,
@@ -114,7 +162,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     print(f"mean training-episode return per step window "
           f"({', '.join(map(str, args.sweeps))}):")
     print(by_window.round(2).to_string())
-    print(f"\nsteps after step {args.cutoff} until a 4-episode group (of episodes from "
+    where = ("each run's own cutoff" if args.cutoff == "own" else f"step {args.cutoff}")
+    print(f"\nsteps after {where} until a 4-episode group (of episodes from "
           f"then on) averages >= {args.threshold} (IQM [95% CI], censored at the budget):")
     for r in out["steps_to_threshold_after_cutoff"]:
         print(f"  {r['algo']:<5} {r['runs']} runs: {r['iqm']:.0f} [{r['ci_low']:.0f}, "

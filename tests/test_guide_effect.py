@@ -18,12 +18,17 @@ def ge():
     return load_benchmark("guide_effect")
 
 
-def _run(root: Path, overrides: str, algo: str, seed: int, learned_at: int) -> None:
-    """A run of 40 ten-step episodes returning -20 until step ``learned_at``, then -1."""
+def _run(root: Path, overrides: str, algo: str, seed: int, learned_at: int,
+         cutoff: int | None = None) -> None:
+    """A run of 40 ten-step episodes returning -20 until step ``learned_at``, then -1
+    (``cutoff``: its ``algo.arc.cutoff_step``)."""
     run = root / overrides
     (run / ".hydra").mkdir(parents=True)
+    algo_cfg: dict = {"name": algo}
+    if cutoff is not None:
+        algo_cfg["arc"] = {"cutoff_step": cutoff}
     (run / ".hydra" / "config.yaml").write_text(yaml.safe_dump(
-        {"seed": seed, "algo": {"name": algo}, "train": {"total_steps": 400},
+        {"seed": seed, "algo": algo_cfg, "train": {"total_steps": 400},
          "env": {"num_envs": 1}}))
     (run / ".hydra" / "hydra.yaml").write_text(yaml.safe_dump(
         {"hydra": {"job": {"override_dirname": overrides}}}))
@@ -75,8 +80,8 @@ def test_by_variant_groups_runs_of_several_sweeps_by_their_swept_overrides(ge, s
 
 def test_an_unknown_reference_is_refused_with_the_groups(ge, sweeps, capsys) -> None:
     with pytest.raises(SystemExit):
-        ge.main([str(sweeps[1]), "--threshold", "-5", "--by", "variant",
-                 "--reference", "paper"])
+        ge.main([str(sweeps[1]), "--threshold", "-5", "--cutoff", str(CUTOFF), "--by",
+                 "variant", "--reference", "paper"])
     err = capsys.readouterr().err
     assert "--reference 'paper': no such group" in err and "algo.arc.eta_cap=0.0" in err
 
@@ -85,3 +90,40 @@ def test_variant_keeps_bracketed_values_whole(ge) -> None:
     assert ge.variant("algo.encourager.theta_e=[0.5,0.05],seed=3", "egac") == (
         "algo.encourager.theta_e=[0.5,0.05]")
     assert ge.variant("+algo=sac,seed=0", "sac") == "sac"
+
+
+def test_own_cutoff_counts_each_run_from_its_own_cutoff_step(ge, tmp_path) -> None:
+    # Both variants' returns turn at step 260. Groups of four episodes are counted from
+    # each run's cutoff, so the first all-learned group ends at 290 for both: 190 steps
+    # after cutoff 100, 70 after cutoff 220.
+    for seed in (0, 1):
+        _run(tmp_path, f"algo.arc.cutoff_step=100,seed={seed}", "egac", seed, 260, cutoff=100)
+        _run(tmp_path, f"algo.arc.cutoff_step=220,seed={seed}", "egac", seed, 260, cutoff=220)
+    out = ge.main([str(tmp_path), "--threshold", "-5", "--cutoff", "own", "--by", "variant",
+                   "--reference", "algo.arc.cutoff_step=100", "--reps", "200"])
+    assert _steps(out) == {"algo.arc.cutoff_step=100": 190, "algo.arc.cutoff_step=220": 70}
+    assert out["cutoff"] == "own"
+    assert out["ratio_after_cutoff_algo.arc.cutoff_step=220_algo.arc.cutoff_step=100"][
+        "ratio"] == pytest.approx(70 / 190)
+    # One fixed cutoff for both measures both from step 100.
+    fixed = ge.main([str(tmp_path), "--threshold", "-5", "--cutoff", "100", "--by", "variant",
+                     "--reference", "algo.arc.cutoff_step=100", "--reps", "200"])
+    assert _steps(fixed) == {"algo.arc.cutoff_step=100": 190, "algo.arc.cutoff_step=220": 190}
+
+
+def test_own_cutoff_refuses_a_run_without_one(ge, sweeps, capsys) -> None:
+    with pytest.raises(SystemExit, match="has no algo.arc.cutoff_step"):
+        ge.main([str(sweeps[0]), "--threshold", "-5", "--cutoff", "own"])
+
+
+@pytest.mark.parametrize("bad", ["-1", "late", "1.5"])
+def test_a_bad_cutoff_is_refused(ge, sweeps, capsys, bad) -> None:
+    with pytest.raises(SystemExit):
+        ge.main([str(sweeps[0]), "--threshold", "-5", "--cutoff", bad])
+    assert "must be a step >= 0 or 'own'" in capsys.readouterr().err
+
+
+def test_a_cutoff_past_the_budget_is_refused(ge, sweeps, capsys) -> None:
+    with pytest.raises(SystemExit):
+        ge.main([str(sweeps[0]), "--threshold", "-5", "--cutoff", "400"])
+    assert "at or past the budget" in capsys.readouterr().err
