@@ -41,7 +41,6 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
-import yaml
 
 from egac import analysis, provenance
 
@@ -90,13 +89,13 @@ def run_cutoffs(runs: pd.DataFrame) -> dict[str, int]:
     """Each run's ``algo.arc.cutoff_step``, from its ``.hydra/config.yaml``."""
     out: dict[str, int] = {}
     for r in runs.itertuples(index=False):
-        cfg_file = Path(r.path) / ".hydra" / "config.yaml"
-        cfg = yaml.safe_load(cfg_file.read_text()) if cfg_file.exists() else None
-        step = (((cfg or {}).get("algo") or {}).get("arc") or {}).get("cutoff_step")
+        cfg = analysis.run_config(r.path)
+        step = ((cfg.get("algo") or {}).get("arc") or {}).get("cutoff_step")
         if step is None:
             raise SystemExit(
                 f"guide_effect.py: --cutoff own: run {r.run!r} has no algo.arc.cutoff_step "
-                f"in {provenance.relative_path(cfg_file)} (not an Eg-ac run?); pass only "
+                f"in {provenance.relative_path(Path(r.path) / '.hydra' / 'config.yaml')} "
+                "(not an Eg-ac run?); pass only "
                 "Eg-ac sweeps, or give the cutoff as a number (--cutoff 3000)")
         out[r.run] = int(step)
     return out

@@ -70,7 +70,6 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
-import yaml
 
 from egac import analysis, provenance
 from egac.algos.guided import GUIDES
@@ -152,15 +151,9 @@ def label_of(algo: str, guide: Any) -> tuple[str, str]:
     return f"{algo}+{guide}", guide
 
 
-def run_config(path: Path) -> dict[str, Any]:
-    """The config egac recorded for a run (``.hydra/config.yaml``), {} when absent."""
-    f = path / ".hydra" / "config.yaml"
-    return (yaml.safe_load(f.read_text()) or {}) if f.is_file() else {}
-
-
 def finished(path: Path) -> bool:
     """The run holds the checkpoint of its own budget (``train.total_steps``)."""
-    steps = (run_config(path).get("train") or {}).get("total_steps")
+    steps = (analysis.run_config(path).get("train") or {}).get("total_steps")
     return steps is not None and checkpoint_path(path, int(steps)).is_file()
 
 
@@ -176,7 +169,7 @@ def pending_seeds(args: argparse.Namespace, stamp: str) -> dict[tuple[str, str],
             if not path.exists():
                 todo[(algo, guide)].append(seed)
                 continue
-            steps = (run_config(path).get("train") or {}).get("total_steps")
+            steps = (analysis.run_config(path).get("train") or {}).get("total_steps")
             if steps is not None and int(steps) != args.steps:
                 raise SystemExit(f"{path}: trained with train.total_steps={steps}, not "
                                  f"{args.steps}: use another --out for another budget")
@@ -246,7 +239,7 @@ def lowest_seeds(runs: Sequence[Path], n: int) -> tuple[list[Path], list[str]]:
     pooled roots compare every pair on the same seeds), and a line for each left out."""
     by_label: dict[str, list[tuple[int, str, Path]]] = {}
     for path in runs:
-        cfg = run_config(path)
+        cfg = analysis.run_config(path)
         label, _ = label_of(cfg["algo"]["name"], cfg["algo"].get("guide"))
         by_label.setdefault(label, []).append((int(cfg["seed"]), str(path), path))
     keep, dropped = [], []
@@ -325,7 +318,8 @@ def evaluate_missing(runs: Sequence[Path], roots: Sequence[Path],
     ok = True
     for root in roots:
         mine = [p for p in runs if p.is_relative_to(root)]
-        ckpts = [checkpoint_path(p, int(run_config(p)["train"]["total_steps"])) for p in mine]
+        ckpts = [checkpoint_path(p, int(analysis.run_config(p)["train"]["total_steps"]))
+                 for p in mine]
         ns = argparse.Namespace(out=root, eval_overrides=args.eval_overrides,
                                 n_jobs=args.n_jobs, dry_run=args.dry_run)
         if ckpts:
@@ -352,7 +346,7 @@ def per_run(run_dirs: Sequence[Path], threshold: float,
     summary = analysis.run_summary(data).set_index("run")
     info: dict[str, dict[str, Any]] = {}
     for r in data.runs.itertuples(index=False):
-        cfg = run_config(Path(r.path))
+        cfg = analysis.run_config(Path(r.path))
         label, guide = label_of(r.algo, (cfg.get("algo") or {}).get("guide"))
         sc = data.scalars[data.scalars["run"] == r.run]
         stop, note = guide_stop(guide, cfg, sc)

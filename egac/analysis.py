@@ -133,12 +133,17 @@ def _hparams(run_dir: Path) -> dict[str, Any]:
             for k, v in info.hparams.items()}
 
 
+def run_config(run_dir: str | Path) -> dict[str, Any]:
+    """The config egac recorded for a run (``.hydra/config.yaml``), {} when absent."""
+    f = Path(run_dir) / ".hydra" / "config.yaml"
+    return (yaml.safe_load(f.read_text()) or {}) if f.is_file() else {}
+
+
 def run_info(run_dir: str | Path, root: str | Path | None = None) -> dict[str, Any]:
     """One row of :attr:`SweepData.runs` (without the training time) for ``run_dir``."""
     run_dir = Path(run_dir)
     hydra_dir = run_dir / ".hydra"
-    cfg_file = hydra_dir / "config.yaml"
-    flat = (_flat(yaml.safe_load(cfg_file.read_text()) or {}) if cfg_file.exists()
+    flat = (_flat(run_config(run_dir)) if (hydra_dir / "config.yaml").is_file()
             else _hparams(run_dir))
     overrides = ""
     hydra_file, over_file = hydra_dir / "hydra.yaml", hydra_dir / "overrides.yaml"
