@@ -103,6 +103,18 @@ def floor_s(runs: int, steps: int, extra: list[str]) -> dict[str, float]:
             "bandwidth_gbps_all_cores": gbps, "updates_per_run": updates}
 
 
+def earlier_wall_times(path: Path) -> dict[str, float]:
+    """The sweeps' wall times an earlier invocation wrote to ``path`` (``--json``): each
+    finished sweep's time is written as soon as it ends, so ``--analyse-only`` after an
+    interrupted measurement still reports the sweeps that finished."""
+    try:
+        wall = json.loads(path.read_text()).get("wall_s", {})
+    except (OSError, json.JSONDecodeError) as e:
+        raise SystemExit(f"--json {path}: cannot read the earlier wall times ({e}); "
+                         "move it aside to analyse without them") from e
+    return {str(k): float(v) for k, v in wall.items()}
+
+
 def run_table(data: analysis.SweepData, threshold: float) -> pd.DataFrame:
     """Per run: the steps to ``threshold`` (:func:`analysis.steps_to_threshold`) and the
     final-10% return, the two values whose agreement is measured."""
@@ -150,6 +162,8 @@ def main() -> None:
         "machine": provenance.machine_summary(),
         "torch": torch.__version__, "runs": args.runs, "steps": args.steps,
         "extra": args.extra, "processes": args.processes, "wall_s": {}}
+    if args.analyse_only and args.json and args.json.exists():
+        record["wall_s"] = earlier_wall_times(args.json)
     dirs = {}
     precisions = {}
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
@@ -168,6 +182,9 @@ def main() -> None:
         print(f"{name}: exit {rc}, {record['wall_s'][name]:.0f} s", flush=True)
         if rc != 0:
             raise SystemExit(f"{name} sweep failed (exit {rc})")
+        if args.json:  # a later sweep cut short keeps this one's time: --analyse-only reads it
+            args.json.write_text(json.dumps({**record, "partial": True}, indent=1, default=str))
+    record["wall_s"] = {k: v for k, v in record["wall_s"].items() if k in dirs}
     record["precision"] = precisions
     baseline = precisions.get("local", "fp32")
     record["floor"] = {p: floor_s(args.runs, args.steps,

@@ -43,3 +43,16 @@ def test_compare_sweeps_finds_where_two_runs_part() -> None:
     b.loc[3, "return"] = -1.25  # the last episode's return differs in its last bits
     assert cmp.first_difference(a, b) == 80
     assert cmp.first_difference(a, a.iloc[:2]) == 80  # one run stops early: parts there
+
+
+def test_an_interrupted_measurement_keeps_the_finished_sweeps_wall_times(tmp_path) -> None:
+    import json
+
+    bench = load_benchmark("bench_sweep")
+    record = tmp_path / "sweep.json"
+    record.write_text(json.dumps({"wall_s": {"local": 3600.5, "population_bf16": 1200},
+                                  "partial": True}))
+    assert bench.earlier_wall_times(record) == {"local": 3600.5, "population_bf16": 1200.0}
+    record.write_text("{not json")
+    with pytest.raises(SystemExit, match="cannot read the earlier wall times"):
+        bench.earlier_wall_times(record)
