@@ -103,16 +103,20 @@ def floor_s(runs: int, steps: int, extra: list[str]) -> dict[str, float]:
             "bandwidth_gbps_all_cores": gbps, "updates_per_run": updates}
 
 
-def earlier_wall_times(path: Path) -> dict[str, float]:
-    """The sweeps' wall times an earlier invocation wrote to ``path`` (``--json``): each
-    finished sweep's time is written as soon as it ends, so ``--analyse-only`` after an
-    interrupted measurement still reports the sweeps that finished."""
+def earlier_timing(path: Path) -> dict[str, Any]:
+    """The sweeps' wall times an earlier invocation wrote to ``path`` (``--json``), with the
+    command, date, commit and machine that timed them: each finished sweep's time is written
+    as soon as it ends, so ``--analyse-only`` after an interrupted measurement still reports
+    the sweeps that finished, credited to the run that measured them."""
     try:
-        wall = json.loads(path.read_text()).get("wall_s", {})
+        earlier = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise SystemExit(f"--json {path}: cannot read the earlier wall times ({e}); "
                          "move it aside to analyse without them") from e
-    return {str(k): float(v) for k, v in wall.items()}
+    timed = earlier.get("timed") or {k: earlier.get(k)
+                                     for k in ("command", "date", "commit", "machine")}
+    return {"wall_s": {str(k): float(v) for k, v in earlier.get("wall_s", {}).items()},
+            "timed": timed}
 
 
 def run_table(data: analysis.SweepData, threshold: float) -> pd.DataFrame:
@@ -163,7 +167,7 @@ def main() -> None:
         "torch": torch.__version__, "runs": args.runs, "steps": args.steps,
         "extra": args.extra, "processes": args.processes, "wall_s": {}}
     if args.analyse_only and args.json and args.json.exists():
-        record["wall_s"] = earlier_wall_times(args.json)
+        record.update(earlier_timing(args.json))
     dirs = {}
     precisions = {}
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
@@ -219,6 +223,10 @@ def markdown(record: dict[str, Any]) -> str:
              "| sweep | precision | wall time | × joblib | × its floor | steps to threshold "
              "(IQM) | final-10% return (IQM) |",
              "|---|---|---:|---:|---:|---:|---:|"]
+    if "timed" in record:
+        t = record["timed"]
+        lines[1:1] = ["", f"Wall times from `{t['command']}` — {t['date']}, commit {t['commit']}, "
+                          f"{t['machine']}."]
     per_run = pd.DataFrame(record["agreement"]["per_run"])
     floors = record["floor"]
     for name, wall in record["wall_s"].items():

@@ -51,8 +51,18 @@ def test_an_interrupted_measurement_keeps_the_finished_sweeps_wall_times(tmp_pat
     bench = load_benchmark("bench_sweep")
     record = tmp_path / "sweep.json"
     record.write_text(json.dumps({"wall_s": {"local": 3600.5, "population_bf16": 1200},
-                                  "partial": True}))
-    assert bench.earlier_wall_times(record) == {"local": 3600.5, "population_bf16": 1200.0}
+                                  "partial": True, "command": "python bench_sweep.py",
+                                  "date": "2026-12-20 19:17 UTC", "commit": "9461c44",
+                                  "machine": "x86_64"}))
+    timing = bench.earlier_timing(record)
+    assert timing["wall_s"] == {"local": 3600.5, "population_bf16": 1200.0}
+    assert timing["timed"] == {"command": "python bench_sweep.py",
+                               "date": "2026-12-20 19:17 UTC", "commit": "9461c44",
+                               "machine": "x86_64"}
+    # an --analyse-only record written back keeps crediting the run that timed the sweeps
+    record.write_text(json.dumps({"wall_s": {"local": 1.0}, "command": "analyse",
+                                  "timed": timing["timed"]}))
+    assert bench.earlier_timing(record)["timed"]["commit"] == "9461c44"
     record.write_text("{not json")
     with pytest.raises(SystemExit, match="cannot read the earlier wall times"):
-        bench.earlier_wall_times(record)
+        bench.earlier_timing(record)
