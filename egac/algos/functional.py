@@ -53,6 +53,27 @@ PRECISIONS = ("fp32", "bf16")
 Fn = TypeVar("Fn", bound=Callable[..., Any])
 
 
+@torch.library.custom_op("egac::realized", mutates_args=())
+def realized(x: Tensor) -> Tensor:
+    """``x``, as a tensor computed once: an identity that Inductor cannot see into.
+
+    Inductor inlines a cheap-looking element-wise value into every loop that reads it, so
+    Adam's bias corrections — a float64 ``pow`` of the step count, one number per member —
+    were recomputed by ``std::pow`` for every vector of 16 parameters of every layer (a
+    libm call the C++ compiler may not hoist out of the loop, since it may set ``errno``):
+    an Eg-ac population of 16 spent ~16 ms of its ~100 ms update there
+    (benchmarks/RESULTS.md, "The bias corrections computed once"). Passed through this op,
+    the value is written once by the kernel that computes it — the same expression, so the
+    same bits — and the loops load it. Uncompiled it is a copy.
+    """
+    return x.clone()
+
+
+@realized.register_fake
+def _(x: Tensor) -> Tensor:
+    return torch.empty_like(x)
+
+
 def autocast(precision: str, device: torch.device | str
              ) -> contextlib.AbstractContextManager[Any]:
     """The context in which a network call of the update computes in ``precision``.
@@ -196,13 +217,17 @@ def adam_step(opt: Adam, state: tuple[list[Tensor], list[Tensor], list[Tensor], 
     b1, b2 = opt.beta1, opt.beta2
     step.add_(1)
     t64 = step.to(dtype=torch.float64)
+    # Computed once per dtype and realized (see realized()), not inside each loop.
+    corrections: dict[torch.dtype, tuple[Tensor, Tensor]] = {}
     # Indexing, not zip(..., strict=True): dynamo traced the latter wrongly (torch 2.13).
     for i, p in enumerate(params):
         g, m, v = grads[i], exp_avg[i], exp_avg_sq[i]
         m.lerp_(g, 1.0 - b1)
         v.mul_(b2).addcmul_(g, g, value=1.0 - b2)
-        step_size = (opt.lr / (1.0 - b1 ** t64)).to(p.dtype)
-        bc2_sqrt = (1.0 - b2 ** t64).sqrt().to(p.dtype)
+        if p.dtype not in corrections:
+            corrections[p.dtype] = (realized((opt.lr / (1.0 - b1 ** t64)).to(p.dtype)),
+                                    realized((1.0 - b2 ** t64).sqrt().to(p.dtype)))
+        step_size, bc2_sqrt = corrections[p.dtype]
         p.sub_(step_size * (m / (v.sqrt() / bc2_sqrt).add_(opt.eps)))
 
 
