@@ -20,7 +20,7 @@ from torch import Tensor
 
 from egac.algos import DDPG, SAC, TD3, DDPGConfig, SACConfig, TD3Config
 from egac.algos.egac import EgAC, EgACConfig
-from egac.algos.functional import Adam, adam_step
+from egac.algos.functional import Adam, adam_step, realized
 from egac.algos.guide import ARCConfig
 from egac.buffer import Batch
 
@@ -249,6 +249,58 @@ def test_adam_step_is_torch_optim_adams_step() -> None:
     again = torch.optim.Adam([p.clone().requires_grad_(True) for p in params], lr=3e-3)
     again.load_state_dict(ours_sd)
     assert again.state_dict()["state"][1]["step"].item() == 20
+
+
+def _pow_loop_extents(code: str) -> list[int]:
+    """The largest loop extent of each generated C++ kernel of ``code`` that computes a
+    ``pow`` (1: a kernel without loops)."""
+    import re
+
+    kernels = code.split("async_compile.cpp_pybinding(")[1:]
+    return [max([int(n) for n in re.findall(r"< ?static_cast<int64_t>\((\d+)L\)", k)] or [1])
+            for k in (k.split("\'\'\')")[0] for k in kernels) if "pow" in k]
+
+
+def test_compiled_adam_computes_its_bias_corrections_once_not_per_parameter() -> None:
+    # Inductor inlined the float64 pow of the step count into every vectorised Adam loop:
+    # two libm calls per 16 parameters. Through realized() they are computed once, by one
+    # kernel, with the same expression: the compiled step equals the uncompiled one.
+    from torch._inductor.utils import run_and_get_code
+
+    from egac.population.learner import masked_adam_
+
+    g = torch.Generator().manual_seed(0)
+    shapes = [(64, 64), (1024,), (3, 16)]
+    params = [torch.randn(s, generator=g) for s in shapes]
+    grads = [torch.randn(s, generator=g) * 1e-2 for s in shapes]
+    eager, compiled = (Adam([p.clone() for p in params], lr=1e-3) for _ in range(2))
+    for _ in range(3):
+        adam_step(eager, eager.tensors(), grads)
+    torch._dynamo.reset()
+    step = torch.compile(adam_step, fullgraph=True)
+    for _ in range(2):
+        step(compiled, compiled.tensors(), grads)
+    _, (code,) = run_and_get_code(step, compiled, compiled.tensors(), grads)
+    assert _pow_loop_extents(code) == [1], code  # one scalar kernel: β₁ᵗ and β₂ᵗ
+    for a, b in zip(compiled.params, eager.params, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
+
+    # The population's masked Adam over stacked (K, ...) tensors, K = 3.
+    stacked = [torch.randn((3, *s), generator=g) for s in shapes]
+    sgrads = [torch.randn((3, *s), generator=g) * 1e-2 for s in shapes]
+    state = [[torch.zeros_like(p) for p in stacked] for _ in range(2)]
+    args = (stacked, sgrads, *state, torch.ones(3), torch.full((3,), 1e-3, dtype=torch.float64),
+            (0.9, 0.999), 1e-8, torch.tensor([True, False, True]))
+    torch._dynamo.reset()
+    _, (code,) = run_and_get_code(torch.compile(masked_adam_, fullgraph=True), *args)
+    assert _pow_loop_extents(code) == [3], code  # one kernel over the K step counts
+    torch._dynamo.reset()
+
+
+def test_realized_is_the_identity() -> None:
+    x = torch.randn(5, dtype=torch.float64)
+    y = realized(x)
+    assert y.dtype == x.dtype and torch.equal(y, x) and y.data_ptr() != x.data_ptr()
 
 
 def test_adam_refuses_a_state_for_other_tensors() -> None:

@@ -1,0 +1,141 @@
+"""Adam's bias corrections inlined into every loop vs realized once (``egac::realized``).
+
+Same-process A/B of the compiled update: two learners built alike (same seeds), one whose
+update was traced with :func:`egac.algos.functional.realized` replaced by the identity
+(what the code did before: Inductor inlines the float64 ``std::pow`` of the step count into
+every vector of every Adam loop), one with it (the value computed once). The two are timed
+in alternating chunks, so the machine's drift falls on both alike, and their parameters
+are compared after the same updates: the change must leave every bit as it was.
+
+Dynamo guards on the module global, so each learner keeps the graph it was traced with as
+long as the global is set back before each of its calls (two cache entries of one code
+object).
+
+    python benchmarks/ab_realized.py --specs egac:fp32:0,egac:bf16:16 --json out.json
+
+``K = 0`` is the solo learner; ``K >= 1`` a population of K (seeds 0 … K − 1, ``impl=bmm``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_population import ACT, OBS, _batch, _overrides
+
+import egac.algos.functional as functional
+import egac.population.learner as population_learner
+from egac import provenance
+from egac.buffer import Batch
+from egac.compose import compose_config
+from egac.config import make_learner
+from egac.population.trainer import make_population_learner
+
+REALIZED = functional.realized
+
+
+def _identity(x: torch.Tensor) -> torch.Tensor:
+    return x
+
+
+def use(arm: str) -> None:
+    """Set the op the next traced or called update sees: ``inlined`` or ``realized``."""
+    op = _identity if arm == "inlined" else REALIZED
+    functional.realized = op  # type: ignore[assignment]
+    population_learner.realized = op  # type: ignore[assignment]
+
+
+def measure(algo: str, precision: str, k: int, rounds: int, updates: int) -> dict[str, Any]:
+    cfg = compose_config(_overrides({"algo": algo, "compile": True, "precision": precision}))
+    device = torch.device("cpu")
+    make: Callable[[], Any]
+    if k == 0:
+        def make() -> Any:
+            return make_learner(cfg.algo, OBS, ACT, cfg.env.action_bound, device, 0)
+        stacked = _batch(1, cfg.algo.batch_size, torch.Generator().manual_seed(0), device)
+        batch = Batch(*(getattr(stacked, f.name)[0] for f in dataclasses.fields(stacked)))
+
+        def params(learner: Any) -> list[torch.Tensor]:
+            base = getattr(learner, "base", learner)
+            return [p for net in base.networks.values() for p in net.parameters()]
+    else:
+        cfgs = [dataclasses.replace(cfg, seed=s) for s in range(k)]
+
+        def make() -> Any:
+            return make_population_learner(cfgs, OBS, ACT, cfg.env.action_bound, device, "bmm")
+        batch = _batch(k, cfg.algo.batch_size, torch.Generator().manual_seed(0), device)
+
+        def params(learner: Any) -> list[torch.Tensor]:
+            return [p for ps in learner.params.values() for p in ps]
+    arms = ("inlined", "realized")
+    learners: dict[str, Any] = {}
+    for arm in arms:
+        use(arm)
+        learners[arm] = make()
+    for _ in range(23):  # Eg-ac in its guided phase (global step 0), as bench_population
+        for arm in arms:
+            use(arm)
+            learners[arm].update(batch, 0)
+    diff = max((a - b).abs().max().item()
+               for a, b in zip(params(learners["inlined"]), params(learners["realized"]),
+                               strict=True))
+    ms: dict[str, list[float]] = {arm: [] for arm in arms}
+    for _ in range(rounds):
+        for arm in arms:
+            use(arm)
+            t = time.perf_counter()
+            for _ in range(updates):
+                learners[arm].update(batch, 0)
+            ms[arm].append(1e3 * (time.perf_counter() - t) / updates / max(k, 1))
+    use("realized")
+    med = {arm: statistics.median(v) for arm, v in ms.items()}
+    return {"algo": algo, "precision": precision, "K": k,
+            "max_abs_param_diff_after_23_updates": diff,
+            "inlined_ms_per_member": med["inlined"], "realized_ms_per_member": med["realized"],
+            "speedup": med["inlined"] / med["realized"],
+            "rounds_inlined_ms": ms["inlined"], "rounds_realized_ms": ms["realized"]}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--specs", default="egac:fp32:0,egac:bf16:16",
+                   help="algo:precision:K, comma-separated (K = 0: the solo learner)")
+    p.add_argument("--rounds", type=int, default=6)
+    p.add_argument("--updates", type=int, default=40, help="updates per timed chunk")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--json", type=Path, default=None)
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
+    meta = {"command": "python benchmarks/ab_realized.py " + " ".join(sys.argv[1:]),
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit,
+            "machine": provenance.machine_summary(), "torch": torch.__version__,
+            "threads": args.threads}
+    print("| algo | prec | K | inlined ms/member | realized ms/member | speed-up "
+          "| max param diff |\n|---|---|---:|---:|---:|---:|---:|")
+    records = []
+    for spec in args.specs.split(","):
+        algo, precision, k = spec.split(":")
+        rec = measure(algo, precision, int(k), args.rounds, args.updates)
+        records.append(rec)
+        print(f"| {algo} | {precision} | {k} | {rec['inlined_ms_per_member']:.2f} "
+              f"| {rec['realized_ms_per_member']:.2f} | {rec['speedup']:.3f} "
+              f"| {rec['max_abs_param_diff_after_23_updates']:.1e} |", flush=True)
+        if args.json:
+            args.json.write_text(json.dumps({"meta": meta, "records": records}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
