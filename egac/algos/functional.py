@@ -61,7 +61,7 @@ def realized(x: Tensor) -> Tensor:
     Adam's bias corrections — a float64 ``pow`` of the step count, one number per member —
     were recomputed by ``std::pow`` for every vector of 16 parameters of every layer (a
     libm call the C++ compiler may not hoist out of the loop, since it may set ``errno``):
-    an Eg-ac population of 16 spent ~16 ms of its ~100 ms update there
+    an Eg-ac population of 16 spent ~17 ms of its ~104 ms bf16 update there
     (benchmarks/RESULTS.md, "The bias corrections computed once"). Passed through this op,
     the value is written once by the kernel that computes it — the same expression, so the
     same bits — and the loops load it. Uncompiled it is a copy.
