@@ -35,7 +35,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_population import ACT, OBS, _batch, _overrides
 
 import egac.algos.functional as functional
-import egac.population.learner as population_learner
 from egac import provenance
 from egac.buffer import Batch
 from egac.compose import compose_config
@@ -52,8 +51,7 @@ def _identity(x: torch.Tensor) -> torch.Tensor:
 def use(arm: str) -> None:
     """Set the op the next traced or called update sees: ``inlined`` or ``realized``."""
     op = _identity if arm == "inlined" else REALIZED
-    functional.realized = op  # type: ignore[assignment]
-    population_learner.realized = op  # type: ignore[assignment]
+    functional.realized = op  # type: ignore[assignment]  # bias_corrections reads it
 
 
 def measure(algo: str, precision: str, k: int, rounds: int, updates: int) -> dict[str, Any]:

@@ -74,6 +74,17 @@ def _(x: Tensor) -> Tensor:
     return torch.empty_like(x)
 
 
+def bias_corrections(lr: float | Tensor, step: Tensor, betas: tuple[float, float],
+                     dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+    """Adam's ``lr / (1 − β₁ᵗ)`` and ``√(1 − β₂ᵗ)`` for the step count(s) ``step`` (already
+    counted; one, or ``(K,)`` with ``lr (K,)``), computed in float64 as Adam's Python floats
+    are, cast to ``dtype`` and :func:`realized`, so a compiled update computes them once."""
+    b1, b2 = betas
+    t64 = step.to(torch.float64)
+    return (realized((lr / (1.0 - b1 ** t64)).to(dtype)),
+            realized((1.0 - b2 ** t64).sqrt().to(dtype)))
+
+
 def autocast(precision: str, device: torch.device | str
              ) -> contextlib.AbstractContextManager[Any]:
     """The context in which a network call of the update computes in ``precision``.
@@ -216,8 +227,7 @@ def adam_step(opt: Adam, state: tuple[list[Tensor], list[Tensor], list[Tensor], 
     params, exp_avg, exp_avg_sq, step = state
     b1, b2 = opt.beta1, opt.beta2
     step.add_(1)
-    t64 = step.to(dtype=torch.float64)
-    # Computed once per dtype and realized (see realized()), not inside each loop.
+    # Once per dtype, not inside each loop (bias_corrections).
     corrections: dict[torch.dtype, tuple[Tensor, Tensor]] = {}
     # Indexing, not zip(..., strict=True): dynamo traced the latter wrongly (torch 2.13).
     for i, p in enumerate(params):
@@ -225,8 +235,7 @@ def adam_step(opt: Adam, state: tuple[list[Tensor], list[Tensor], list[Tensor], 
         m.lerp_(g, 1.0 - b1)
         v.mul_(b2).addcmul_(g, g, value=1.0 - b2)
         if p.dtype not in corrections:
-            corrections[p.dtype] = (realized((opt.lr / (1.0 - b1 ** t64)).to(p.dtype)),
-                                    realized((1.0 - b2 ** t64).sqrt().to(p.dtype)))
+            corrections[p.dtype] = bias_corrections(opt.lr, step, (b1, b2), p.dtype)
         step_size, bc2_sqrt = corrections[p.dtype]
         p.sub_(step_size * (m / (v.sqrt() / bc2_sqrt).add_(opt.eps)))
 

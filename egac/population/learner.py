@@ -61,7 +61,7 @@ from torch.func import functional_call, grad_and_value, vmap
 from torch.utils._pytree import tree_map
 
 from egac.algos.ddpg import DDPG
-from egac.algos.functional import Step, in_precision, realized
+from egac.algos.functional import Step, bias_corrections, in_precision
 from egac.algos.guide import joint_blend
 from egac.algos.guided import ArcGuide, Guided
 from egac.algos.td3 import compute_loss_pi, compute_loss_q, compute_q_target
@@ -152,10 +152,8 @@ def masked_adam_(params: list[Tensor], grads: list[Tensor], exp_avg: list[Tensor
     :func:`egac.algos.functional.adam_step`, the bias corrections in float64 as there, kept
     only where ``mask`` is set. Inductor fuses it into a pass or two."""
     b1, b2 = betas
-    t64 = step.to(torch.float64)
-    # realized: computed once per member, not in every vector of every loop below.
-    step_size = realized((lr / (1.0 - b1 ** t64)).to(torch.float32))
-    bc2_sqrt = realized((1.0 - b2 ** t64).sqrt().to(torch.float32))
+    # Once per member, not in every vector of every loop below.
+    step_size, bc2_sqrt = bias_corrections(lr, step, betas, torch.float32)
     for p, g, m, v in zip(params, grads, exp_avg, exp_avg_sq, strict=True):
         shape = (-1,) + (1,) * (p.dim() - 1)
         m_new = m.lerp(g, 1.0 - b1)
