@@ -155,6 +155,15 @@ class Config:
     the same bit for bit (benchmarks/RESULTS.md). null: on where the CPU and process allow
     it, else off with a warning; true: on, or an error saying why not; false: off. Set
     while the run trains only; the process's mode is put back after."""
+    retain_heap: bool | None = None
+    """Keep freed memory for reuse (glibc's malloc: blocks below 32 MiB stay on the heap,
+    which is not trimmed while the run trains; :mod:`egac.heap`). Without it a
+    population's update faults in fresh pages for its large buffers at every step (a
+    solo run's are small enough not to); with it, the same numbers bit for bit, faster
+    (benchmarks/RESULTS.md, "Page faults"). null: on where the C library is glibc, else
+    off; true: on, or an error saying why not; false: not set by this run. It stays set
+    for the process's life (glibc has no way back); each run hands its free memory back
+    to the kernel at its end."""
     resume: str | None = None
     """Checkpoint file, or a run directory / its checkpoints/ (latest step), to continue."""
     train: TrainConfig = field(default_factory=TrainConfig)

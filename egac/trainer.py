@@ -78,6 +78,7 @@ from egac.checkpoint import (
 from egac.config import Config, resolve_device, to_primitive
 from egac.config import make_learner as build_learner
 from egac.gym_vector import GymVectorEnv
+from egac.heap import check_retain_heap, retain_heap_scope
 from egac.logger import Logger, flatten_hparams
 from egac.numerics import check_flush_denormal, flush_denormal_scope
 from egac.rollout import EVAL_SEED, compare_with_baselines
@@ -88,11 +89,11 @@ Env = ARAEnv | GymVectorEnv
 
 log = logging.getLogger(__name__)
 
-RESUMABLE_CHANGES = ("resume", "threads", "flush_denormal", "device", "train.total_steps",
-                     "train.progress_bar", "train.log_interval", "train.checkpoint_interval",
-                     "train.save_buffer")
+RESUMABLE_CHANGES = ("resume", "threads", "flush_denormal", "retain_heap", "device",
+                     "train.total_steps", "train.progress_bar", "train.log_interval",
+                     "train.checkpoint_interval", "train.save_buffer")
 """Config keys a resumed run may change without changing what it computes."""
-HPARAM_SKIP = ("resume", "threads", "train.progress_bar")
+HPARAM_SKIP = ("resume", "threads", "retain_heap", "train.progress_bar")
 """Config keys left out of the TensorBoard hyper-parameters: they do not change results."""
 
 
@@ -381,6 +382,7 @@ class Trainer:
             refuse_used_run_dir(self.run_dir)
         self.device = resolve_device(cfg.device)
         check_flush_denormal(cfg.flush_denormal)  # before any work; set by train()
+        check_retain_heap(cfg.retain_heap)
         slow = precision_warning(cfg.algo.precision, self.device)
         if slow:
             log.warning(slow)
@@ -586,8 +588,10 @@ class Trainer:
     def train(self) -> TrainResult:
         """Run until ``train.total_steps`` or a callback stops it; checkpoints at intervals
         and at the end. Computes under the config's ``flush_denormal`` and leaves the
-        process's float mode as it found it (egac/numerics.py)."""
-        with flush_denormal_scope(self.cfg.flush_denormal):
+        process's float mode as it found it (egac/numerics.py); allocates under its
+        ``retain_heap`` (egac/heap.py)."""
+        with (flush_denormal_scope(self.cfg.flush_denormal),
+              retain_heap_scope(self.cfg.retain_heap)):
             return self._train()
 
     def _train(self) -> TrainResult:

@@ -56,6 +56,7 @@ from egac.checkpoint import (
 )
 from egac.checks import ConfigError
 from egac.config import Config, resolve_device, to_primitive, validate
+from egac.heap import check_retain_heap, retain_heap_scope
 from egac.logger import Logger, flatten_hparams
 from egac.numerics import check_flush_denormal, flush_denormal_scope
 from egac.population.buffer import StackedReplayBuffer
@@ -264,6 +265,7 @@ class PopulationTrainer:
             check_writable(d)
         self.device = resolve_device(cfg.device)
         check_flush_denormal(cfg.flush_denormal)  # shared by all (check_population)
+        check_retain_heap(cfg.retain_heap)
         slow = precision_warning(cfg.algo.precision, self.device)  # shared too
         if slow:
             log.warning(slow)
@@ -497,8 +499,10 @@ class PopulationTrainer:
         the end, then evaluate each (``train.final_eval_episodes``); one result per member,
         in order (a frozen member's is its :class:`NonFiniteError`, not raised). Computes
         under the members' ``flush_denormal`` and leaves the process's float mode as it
-        found it (egac/numerics.py)."""
-        with flush_denormal_scope(self.cfgs[0].flush_denormal):
+        found it (egac/numerics.py); allocates under their ``retain_heap``
+        (egac/heap.py)."""
+        with (flush_denormal_scope(self.cfgs[0].flush_denormal),
+              retain_heap_scope(self.cfgs[0].retain_heap)):
             return self._train()
 
     def _train(self) -> list[TrainResult | NonFiniteError]:
