@@ -19,7 +19,6 @@ import argparse
 import dataclasses
 import hashlib
 import json
-import platform
 import resource
 import statistics
 import subprocess
@@ -119,9 +118,12 @@ def main() -> None:
               f"{flt[False]:>16.0f} {flt[True]:>17.0f} {same!s:>9}", flush=True)
     if args.json:
         import torch
-        record = {"date": datetime.now(UTC).isoformat(timespec="seconds"),
-                  "machine": platform.processor() or platform.machine(),
-                  "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+
+        from egac import provenance
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True, cwd=ROOT).stdout.strip()
+        record = {"date": datetime.now(UTC).isoformat(timespec="seconds"), "commit": commit,
+                  "machine": provenance.machine_summary(),
                   "torch": torch.__version__,
                   "command": "python benchmarks/ab_heap.py " + " ".join(sys.argv[1:]),
                   "rows": rows}

@@ -25,9 +25,14 @@ For each learner and K, in a fresh interpreter:
   ``hydra.launcher.processes=N`` trains them) and the row sums their member-steps/s
   (``procs`` N; the update columns are their means).
 
+Each interpreter allocates as training does, with ``retain_heap`` (egac/heap.py: freed
+blocks kept for reuse, where the C library is glibc); ``--glibc-default-heap`` leaves
+glibc's thresholds as they are (every population update then faults its buffers' pages
+in afresh: the numbers before 2026-12-21).
+
     python benchmarks/bench_population.py [--algos ddpg,sac,egac] [--ks 1 4 16 64]
         [--compile] [--precisions fp32,bf16] [--threads 1] [--side-by-side 1]
-        [--device cpu|cuda] [--json FILE]
+        [--device cpu|cuda] [--glibc-default-heap] [--json FILE]
 """
 
 from __future__ import annotations
@@ -47,7 +52,7 @@ from typing import Any
 
 import torch
 
-from egac import profiling, provenance
+from egac import heap, profiling, provenance
 from egac.buffer import Batch
 from egac.compose import compose_config
 from egac.flops import critic_layers, gemm_flops, update_gemms
@@ -125,12 +130,13 @@ def bandwidth(device: torch.device | str = "cpu") -> float:
 
 def measure(spec: dict[str, Any]) -> dict[str, Any]:
     torch.set_num_threads(spec["threads"])
+    retained = heap.apply_retain_heap(None) if spec.get("retain_heap", True) else False
     k, algo = spec["K"], spec["algo"]
     cfg = compose_config(_overrides(spec))
     a = cfg.algo
     cfgs = [dataclasses.replace(cfg, seed=s) for s in range(k)]
     rec: dict[str, Any] = {**spec, "torch": torch.__version__, "threads": spec["threads"],
-                           "processes": 1}
+                           "processes": 1, "retain_heap": retained}
 
     # -- the update alone
     device = torch.device(spec.get("device", "cpu"))
@@ -247,6 +253,8 @@ def main() -> None:
     p.add_argument("--loop-warmup", type=int, default=50)
     p.add_argument("--loop-steps", type=int, default=100)
     p.add_argument("--timeout", type=float, default=1800)
+    p.add_argument("--glibc-default-heap", action="store_true",
+                   help="leave glibc's malloc thresholds as they are (no retain_heap)")
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -268,6 +276,7 @@ def main() -> None:
                     spec = {"algo": algo, "K": k, "impl": impl, "precision": precision,
                             "compile": args.compile, "threads": args.threads,
                             "device": args.device,
+                            "retain_heap": not args.glibc_default_heap,
                             "updates": args.updates, "loop_warmup": args.loop_warmup,
                             "loop_steps": args.loop_steps}
                     with ThreadPoolExecutor(args.side_by_side) as pool:
