@@ -6,13 +6,14 @@ few MiB each (a stacked 512 × 256 weight cast to bf16 is 4 MiB). glibc serves b
 large with ``mmap`` or gives the top of its heap back to the kernel when they are freed
 (its thresholds adapt, but only up to a point), so the next update touches fresh pages: a
 page fault and a zeroed 4 KiB page each. Measured on the Zen 4 (benchmarks/RESULTS.md,
-"Page faults"): ~4 600 faults per bf16 K = 16 update, ~9 700 in fp32, ~25 000 at
-K = 64, where a solo update takes none. The kernels that first write those buffers ran up to
-five times slower than the same kernels on warm pages.
+"Page faults"): ~4 700 faults per bf16 Eg-ac update at K = 16, ~8 300 in fp32, ~23 000
+at K = 64, where a solo update takes none. The kernels that first wrote those buffers ran
+up to five times slower than the same kernels on warm pages.
 
 With it, ``mallopt`` keeps every block below 32 MiB (glibc's largest ``mmap`` threshold)
-on the heap and never trims the heap's top while a run trains, so an update's buffers
-reuse the pages the last one freed: no faults after the first update. Only where memory
+on the heap and trims the heap's top only past 2 GiB free (in effect never while a run
+trains), so an update's buffers reuse the pages the last one freed: no faults once the
+heap has grown to an update's working size (the first few updates). Only where memory
 comes from changes, never a value: runs are the same bit for bit (RESULTS.md). At the end
 of each run :func:`release` hands the free memory back to the kernel (``malloc_trim``), so a
 notebook does not keep a population's peak.
