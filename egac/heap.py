@@ -47,6 +47,8 @@ TRIM_THRESHOLD = 2**31 - 1
 """The heap's top is trimmed only past 2 GiB free (INT_MAX: ``mallopt`` takes an int), so
 in effect never while a run trains; :func:`release` trims at the end."""
 
+NOT_GLIBC = ("retain_heap=true: this process's C library is not glibc (no mallopt); "
+             "set retain_heap=null or false")
 _lock = threading.Lock()
 _retained = False
 
@@ -78,8 +80,7 @@ def retain() -> None:
             return
         libc = _glibc()
         if libc is None:
-            raise ConfigError("retain_heap=true: this process's C library is not glibc "
-                              "(no mallopt); set retain_heap=null or false")
+            raise ConfigError(NOT_GLIBC)
         libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
         libc.mallopt.restype = ctypes.c_int
         if not (libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)
@@ -105,8 +106,7 @@ def check_retain_heap(setting: bool | None) -> None:
     """Refuse ``retain_heap=true`` where it cannot be set (not glibc), before a run does
     any work."""
     if setting and _glibc() is None:
-        raise ConfigError("retain_heap=true: this process's C library is not glibc "
-                          "(no mallopt); set retain_heap=null or false")
+        raise ConfigError(NOT_GLIBC)
 
 
 def apply_retain_heap(setting: bool | None) -> bool:
