@@ -268,7 +268,8 @@ OUT_OF_RANGE: dict[str, tuple[st.SearchStrategy[Any], tuple[str, ...]]] = {
 
 NO_RANGE = {"resume", "train.save_buffer", "train.progress_bar", "env.terminate_on_success",
             "env.compile", "algo.compile", "algo.cuda_graphs", "algo.name",
-            "algo.target_entropy", "env.id", "algo.residual.random_warmup", "flush_denormal"}
+            "algo.target_entropy", "env.id", "algo.residual.random_warmup", "flush_denormal",
+            "retain_heap"}
 """Keys with no out-of-range value (flags, paths, any real number; ``env.id``, a gymnasium
 id read only with ``env=gym``); still fuzzed for non-finite and wrong-type values."""
 
