@@ -79,19 +79,21 @@ def test_freed_blocks_stay_on_the_heap_and_are_reused_without_faults() -> None:
 
 def test_runs_train_with_it_and_hand_free_memory_back(monkeypatch: pytest.MonkeyPatch,
                                                       tmp_path: Path) -> None:
-    seen: list[bool] = []
-    trims: list[bool] = []
-    monkeypatch.setattr(heap, "release", lambda: trims.append(heap.retained()))
+    events: list[tuple[str, object]] = []
+    monkeypatch.setattr(heap, "apply_retain_heap",
+                        lambda setting: events.append(("apply", setting)) or True)
+    monkeypatch.setattr(heap, "release", lambda: events.append(("release", None)))
     for cls in (Trainer, PopulationTrainer):
         train = cls._train
-        monkeypatch.setattr(cls, "_train",
-                            lambda self, train=train: (seen.append(heap.retained()),
-                                                       train(self))[1])
+        monkeypatch.setattr(cls, "_train", lambda self, train=train, name=cls.__name__: (
+            events.append(("train", name)), train(self))[1])
     Trainer(compose_config(["+algo=ddpg", *TINY]), tmp_path / "solo").train()
-    cfgs = [compose_config(["+algo=egac", *TINY, f"seed={s}"]) for s in (0, 1)]
+    cfgs = [compose_config(["+algo=egac", *TINY, f"seed={s}", "retain_heap=true"])
+            for s in (0, 1)]
     PopulationTrainer(cfgs, [tmp_path / "a", tmp_path / "b"]).train()
-    assert seen == [True, True]  # the default: on with glibc, as this Linux has
-    assert trims == [True, True]  # each run's end hands its free memory back
+    # each run sets its config's value before it trains and hands memory back after
+    assert events == [("apply", None), ("train", "Trainer"), ("release", None),
+                      ("apply", True), ("train", "PopulationTrainer"), ("release", None)]
 
 
 def test_without_glibc_true_is_refused_by_name_and_the_default_stays_off(
