@@ -16,7 +16,6 @@ same batch, so equal digests mean the same bits. Prints a table; ``--json`` writ
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import hashlib
 import json
 import resource
@@ -26,53 +25,42 @@ import sys
 import time
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
+
+from egac import profiling, provenance
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def child(spec: str, retain: bool, warmup: int, updates: int, chunks: int) -> dict:
+def child(spec: dict[str, Any]) -> dict[str, Any]:
     """One arm of one round, in this interpreter (module doc)."""
     import torch
 
     from egac import heap
 
-    if retain:
+    if spec["retain"]:
         heap.retain()
     torch.set_num_threads(1)
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from bench_population import ACT, OBS, _batch, _overrides
+    from bench_population import update_setup
 
-    from egac.buffer import Batch
-    from egac.compose import compose_config
-    from egac.config import make_learner
-    from egac.population.trainer import make_population_learner
-
-    algo, precision, k = spec.split(":")
+    algo, precision, k = spec["spec"].split(":")
     k = int(k)
-    cfg = compose_config(_overrides(dict(algo=algo, compile=True, precision=precision)))
-    cpu = torch.device("cpu")
-    batch = _batch(max(k, 1), cfg.algo.batch_size, torch.Generator().manual_seed(0), cpu)
-    if k == 0:
-        learner = make_learner(cfg.algo, OBS, ACT, cfg.env.action_bound, cpu, 0)
-        batch = Batch(*(getattr(batch, f.name)[0] for f in dataclasses.fields(batch)))
-        base = getattr(learner, "base", learner)
-        params = [p for net in base.networks.values() for p in net.parameters()]
-    else:
-        cfgs = [dataclasses.replace(cfg, seed=s) for s in range(k)]
-        learner = make_population_learner(cfgs, OBS, ACT, cfg.env.action_bound, cpu, "bmm")
-        params = [p for ps in learner.params.values() for p in ps]
-    for _ in range(warmup):
+    make, batch, params = update_setup(algo, precision, k, torch.device("cpu"))
+    learner = make()
+    for _ in range(spec["warmup"]):
         learner.update(batch, 0)
     times = []
     f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for _ in range(chunks):
+    for _ in range(spec["chunks"]):
         t = time.perf_counter()
-        for _ in range(updates):
+        for _ in range(spec["updates"]):
             learner.update(batch, 0)
-        times.append((time.perf_counter() - t) / updates / max(k, 1) * 1e3)
-    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / (updates * chunks)
+        times.append((time.perf_counter() - t) / spec["updates"] / max(k, 1) * 1e3)
+    faults = ((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+              / (spec["updates"] * spec["chunks"]))
     digest = hashlib.sha256(b"".join(p.detach().contiguous().numpy().tobytes()
-                                     for p in params)).hexdigest()[:16]
+                                     for p in params(learner))).hexdigest()[:16]
     return {"ms_per_member": statistics.median(times), "faults_per_update": faults,
             "digest": digest, "retained": heap.retained()}
 
@@ -85,12 +73,11 @@ def main() -> None:
     ap.add_argument("--updates", type=int, default=20)
     ap.add_argument("--chunks", type=int, default=3)
     ap.add_argument("--json", type=Path)
-    ap.add_argument("--child", help=argparse.SUPPRESS)
-    ap.add_argument("--retain", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--timeout", type=float, default=1800, help="per child, seconds")
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.child:
-        print(json.dumps(child(args.child, args.retain, args.warmup, args.updates,
-                               args.chunks)))
+    if args.worker:
+        profiling.print_record(child(json.loads(args.worker)))
         return
     rows = []
     print(f"{'spec':<16} {'default ms':>10} {'retained ms':>11} {'speed-up':>8} "
@@ -99,12 +86,12 @@ def main() -> None:
         arms: dict[bool, list[dict]] = {False: [], True: []}
         for _ in range(args.rounds):
             for retain in (False, True):
-                cmd = [sys.executable, __file__, "--child", spec, "--warmup",
-                       str(args.warmup), "--updates", str(args.updates), "--chunks",
-                       str(args.chunks)] + ["--retain"] * retain
-                out = subprocess.run(cmd, capture_output=True, text=True, check=True,
-                                     cwd=ROOT).stdout
-                arms[retain].append(json.loads(out.strip().splitlines()[-1]))
+                arm = {"spec": spec, "retain": retain, "warmup": args.warmup,
+                       "updates": args.updates, "chunks": args.chunks}
+                rec = profiling.run_isolated(__file__, arm, args.timeout, arm)
+                if "error" in rec:
+                    raise SystemExit(f"{spec} (retain={retain}): {rec['error']}")
+                arms[retain].append(rec)
         med = {r: statistics.median(x["ms_per_member"] for x in arms[r]) for r in arms}
         flt = {r: statistics.median(x["faults_per_update"] for x in arms[r]) for r in arms}
         same = len({x["digest"] for r in arms for x in arms[r]}) == 1
@@ -119,7 +106,6 @@ def main() -> None:
     if args.json:
         import torch
 
-        from egac import provenance
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                                 text=True, cwd=ROOT).stdout.strip()
         record = {"date": datetime.now(UTC).isoformat(timespec="seconds"), "commit": commit,

@@ -19,27 +19,21 @@ object).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import statistics
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_population import ACT, OBS, _batch, _overrides
+from bench_population import update_setup
 
 import egac.algos.functional as functional
 from egac import provenance
-from egac.buffer import Batch
-from egac.compose import compose_config
-from egac.config import make_learner
-from egac.population.trainer import make_population_learner
 
 REALIZED = functional.realized
 
@@ -55,27 +49,7 @@ def use(arm: str) -> None:
 
 
 def measure(algo: str, precision: str, k: int, rounds: int, updates: int) -> dict[str, Any]:
-    cfg = compose_config(_overrides({"algo": algo, "compile": True, "precision": precision}))
-    device = torch.device("cpu")
-    make: Callable[[], Any]
-    if k == 0:
-        def make() -> Any:
-            return make_learner(cfg.algo, OBS, ACT, cfg.env.action_bound, device, 0)
-        stacked = _batch(1, cfg.algo.batch_size, torch.Generator().manual_seed(0), device)
-        batch = Batch(*(getattr(stacked, f.name)[0] for f in dataclasses.fields(stacked)))
-
-        def params(learner: Any) -> list[torch.Tensor]:
-            base = getattr(learner, "base", learner)
-            return [p for net in base.networks.values() for p in net.parameters()]
-    else:
-        cfgs = [dataclasses.replace(cfg, seed=s) for s in range(k)]
-
-        def make() -> Any:
-            return make_population_learner(cfgs, OBS, ACT, cfg.env.action_bound, device, "bmm")
-        batch = _batch(k, cfg.algo.batch_size, torch.Generator().manual_seed(0), device)
-
-        def params(learner: Any) -> list[torch.Tensor]:
-            return [p for ps in learner.params.values() for p in ps]
+    make, batch, params = update_setup(algo, precision, k, torch.device("cpu"))
     arms = ("inlined", "realized")
     learners: dict[str, Any] = {}
     for arm in arms:

@@ -46,6 +46,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -55,6 +56,7 @@ import torch
 from egac import heap, profiling, provenance
 from egac.buffer import Batch
 from egac.compose import compose_config
+from egac.config import make_learner
 from egac.flops import critic_layers, gemm_flops, update_gemms
 from egac.population.sac import make_population_learner
 from egac.population.trainer import PopulationTrainer
@@ -84,6 +86,33 @@ def _batch(k: int, b: int, gen: torch.Generator, device: torch.device) -> Batch:
                   obs + 0.01 * torch.randn(k, b, OBS, generator=gen),
                   (torch.rand(k, b, generator=gen) < 0.05).float())
     return Batch(*(getattr(batch, f.name).to(device) for f in dataclasses.fields(batch)))
+
+
+def update_setup(algo: str, precision: str, k: int, device: torch.device
+                 ) -> tuple[Callable[[], Any], Batch, Callable[[Any], list[torch.Tensor]]]:
+    """What an A/B of one compiled update needs (benchmarks/ab_realized.py, ab_heap.py):
+    a maker of the learner (K = 0: the solo learner of seed 0; else a population of seeds
+    0 … K-1, bmm), the fixed batch it updates on (:func:`_batch`; the solo learner's is
+    member 0's rows) and the list of its trained parameters."""
+    cfg = compose_config(_overrides({"algo": algo, "compile": True, "precision": precision}))
+    stacked = _batch(max(k, 1), cfg.algo.batch_size, torch.Generator().manual_seed(0), device)
+    if k == 0:
+        def make() -> Any:
+            return make_learner(cfg.algo, OBS, ACT, cfg.env.action_bound, device, 0)
+        batch = Batch(*(getattr(stacked, f.name)[0] for f in dataclasses.fields(stacked)))
+
+        def params(learner: Any) -> list[torch.Tensor]:
+            base = getattr(learner, "base", learner)
+            return [p for net in base.networks.values() for p in net.parameters()]
+        return make, batch, params
+    cfgs = [dataclasses.replace(cfg, seed=s) for s in range(k)]
+
+    def make_population() -> Any:
+        return make_population_learner(cfgs, OBS, ACT, cfg.env.action_bound, device, "bmm")
+
+    def stacked_params(learner: Any) -> list[torch.Tensor]:
+        return [p for ps in learner.params.values() for p in ps]
+    return make_population, stacked, stacked_params
 
 
 def synced(f: Any, device: torch.device) -> Any:
