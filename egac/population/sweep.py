@@ -49,6 +49,7 @@ from egac import provenance
 from egac.checkpoint import CheckpointError, checkpoints_newest_first
 from egac.checks import ConfigError
 from egac.config import Config, resolve_threads, to_primitive, validate
+from egac.population import submit
 from egac.population.learner import POPULATION_ALGOS
 from egac.population.trainer import MEMBER_KEYS, train_population
 from egac.sim.obs import OBS_DIM
@@ -368,31 +369,43 @@ def _train_unit_in_worker(jobs: list[Job], impl: str, threads: int) -> list[JobR
 def launch(hydra_context: HydraContext, config: DictConfig, task_function: TaskFunction,
            job_overrides: Sequence[Sequence[str]], initial_job_idx: int, *, impl: str,
            max_members: int, memory_budget_gb: float | None, threads: int,
-           processes: int = 1, run_solo: Callable[..., JobReturn] = run_job
+           processes: int = 1, run_solo: Callable[..., JobReturn] = run_job,
+           backend: str = "processes", submitit: dict[str, Any] | None = None
            ) -> list[JobReturn]:
     """Run the sweep's jobs as populations (module doc); one :class:`JobReturn` per job, in
     the order of ``job_overrides``. ``processes``: populations trained side by side (0:
     one per usable core), each with ``threads`` torch threads (0: one process takes
-    $OMP_NUM_THREADS, else the usable cores; several share the usable cores out)."""
+    $OMP_NUM_THREADS, else the usable cores; several share the usable cores out).
+    ``backend="submitit"``: every unit is a submitit job instead (SLURM or this machine,
+    the ``submitit`` options; :mod:`egac.population.submit`), ``threads`` 0 resolved on
+    the node."""
     configure_log(config.hydra.hydra_logging, config.hydra.verbose)
     sweep_dir = Path(str(config.hydra.sweep.dir))
     sweep_dir.mkdir(parents=True, exist_ok=True)
+    # backend=submitit: an executor that cannot be made is refused before any job starts.
+    ex = submit.executor(submitit or {}) if backend == "submitit" else None
     usable = provenance.usable_cores()
     processes = processes or usable
-    threads = threads or (resolve_threads(0) if processes == 1 else max(1, usable // processes))
+    if backend == "processes":
+        threads = threads or (resolve_threads(0) if processes == 1
+                              else max(1, usable // processes))
     jobs = [compose_job(hydra_context, config, overrides, initial_job_idx + i)
             for i, overrides in enumerate(job_overrides)]
     _console_logging(jobs[0].config)
     for job in jobs:
         prepare(job)
     units = plan(jobs, max_members, memory_budget_gb)
-    if processes > 1:
+    if processes > 1 and backend == "processes":
         units = fill(units, processes)
     log.info("population launcher: %d jobs in %d units, sweep dir %s", len(jobs),
              len(units), sweep_dir)
     returns: dict[int, JobReturn] = {
         job.idx: _job_return(job, job.error, failed=True) for job in jobs
         if job.error is not None}
+    if ex is not None:
+        returns.update(submit.run_units(ex, units, submitit or {}, hydra_context,
+                                        task_function, impl, threads))
+        return [returns[initial_job_idx + i] for i in range(len(job_overrides))]
     pops = [u for u in units if u.solo_reason is None]
     solos = [u for u in units if u.solo_reason is not None]
     pool = None

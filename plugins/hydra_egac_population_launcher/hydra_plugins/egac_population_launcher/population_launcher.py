@@ -8,8 +8,8 @@ population in this process; the others run as solo jobs, one after another. The 
 """
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any, Optional
+from dataclasses import dataclass, field
+from typing import Any, Dict, Optional  # noqa: UP035 (see the import note)
 
 from hydra.core.config_store import ConfigStore
 from hydra.core.utils import JobReturn
@@ -39,6 +39,16 @@ class PopulationLauncherConf:
     impl: str = "bmm"
     """The batched update: ``bmm`` (stacked weights, batched products) or ``vmap``
     (torch.func over the solo networks); see egac/population/learner.py."""
+    backend: str = "processes"
+    """Where the populations train: ``processes`` (this machine: the launcher's process,
+    or ``processes`` workers) or ``submitit`` (each population, and each solo job, one
+    submitit job: SLURM or this machine; ``hydra/launcher=population_slurm``,
+    ``population_submitit_local``; egac/population/submit.py)."""
+    submitit: Dict[str, Any] = field(default_factory=dict)  # noqa: UP006
+    """backend=submitit: ``cluster`` (local | slurm | debug), ``folder`` (submitit's job
+    files and logs) and any parameter of submitit's ``AutoExecutor.update_parameters``
+    (``timeout_min``, ``cpus_per_task``, ``gpus_per_node``, ``mem_gb``,
+    ``slurm_partition`` …; null ones are left out)."""
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="population",
@@ -47,7 +57,8 @@ ConfigStore.instance().store(group="hydra/launcher", name="population",
 
 class PopulationLauncher(Launcher):
     def __init__(self, max_members: int = 64, memory_budget_gb: float | None = None,
-                 threads: int = 0, impl: str = "bmm", processes: int = 1) -> None:
+                 threads: int = 0, impl: str = "bmm", processes: int = 1,
+                 backend: str = "processes", submitit: Any = None) -> None:
         if max_members < 1:
             raise ValueError(f"hydra.launcher.max_members: must be >= 1, got {max_members}")
         if memory_budget_gb is not None and not memory_budget_gb > 0:
@@ -59,9 +70,29 @@ class PopulationLauncher(Launcher):
             raise ValueError(f"hydra.launcher.processes: must be >= 0, got {processes}")
         if impl not in ("bmm", "vmap"):
             raise ValueError(f"hydra.launcher.impl: must be bmm or vmap, got {impl!r}")
+        if backend not in ("processes", "submitit"):
+            raise ValueError("hydra.launcher.backend: must be processes or submitit, got "
+                             f"{backend!r}")
+        options: dict[str, Any] = {}
+        if submitit is not None:
+            from omegaconf import OmegaConf
+
+            options = (OmegaConf.to_container(submitit, resolve=True)
+                       if OmegaConf.is_config(submitit) else dict(submitit))
+        if backend == "submitit":
+            from egac.population.submit import check_executor
+
+            check_executor(options)  # a cluster that is not there, a parameter misspelt
+            if processes != 1:
+                raise ValueError(
+                    f"hydra.launcher.processes: {processes} workers on this machine, but "
+                    "backend=submitit runs every population as its own submitit job; leave "
+                    "processes at 1 (and set the job's cores with "
+                    "hydra.launcher.submitit.cpus_per_task)")
         self.options: dict[str, Any] = dict(max_members=max_members,
                                             memory_budget_gb=memory_budget_gb,
-                                            threads=threads, impl=impl, processes=processes)
+                                            threads=threads, impl=impl, processes=processes,
+                                            backend=backend, submitit=options)
         self.config: Optional[DictConfig] = None  # noqa: UP045
         self.task_function: Optional[TaskFunction] = None  # noqa: UP045
         self.hydra_context: Optional[HydraContext] = None  # noqa: UP045

@@ -1,0 +1,167 @@
+"""Populations as cluster jobs: ``hydra/launcher=population_slurm`` (and
+``population_submitit_local``, the same code path on this machine).
+
+With ``hydra.launcher.backend=submitit`` the population launcher plans a sweep as it always
+does (:func:`egac.population.sweep.plan`: one population per group of jobs that can share a
+computation, at most ``max_members`` each, split to fit ``memory_budget_gb``), then submits
+every unit as one submitit job — a SLURM job (``cluster: slurm``) or a process on this
+machine (``cluster: local``) — instead of training it here. A population's job trains it
+with :func:`egac.population.sweep.train_unit`, as a worker process of ``processes`` > 1
+would; a solo unit's job runs Hydra's ``run_job``, as Hydra's submitit launcher does. So a
+sweep of 16 settings × 10 seeds is a handful of cluster jobs, each one population (on a GPU
+node, K in the hundreds), and its run dirs are what a local population sweep writes.
+
+The launcher waits for every job. A job that dies (killed, out of time, out of memory)
+fails its members' jobs with submitit's reason and the path of its log; the other jobs go
+on. Re-running the sweep into the same ``hydra.sweep.dir`` resumes every member that left
+checkpoints, as with the local backend (the plan is made again, in the launcher's process,
+before anything is submitted).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from hydra.core.singleton import Singleton
+from hydra.core.utils import JobReturn, run_job, setup_globals
+from hydra.types import HydraContext, TaskFunction
+
+from egac.checks import ConfigError
+from egac.config import resolve_threads
+
+log = logging.getLogger("egac.population")
+
+CLUSTERS = ("local", "slurm", "debug")
+"""submitit's executors: ``debug`` runs the jobs one after another in the launcher's own
+process (submitit's DebugExecutor), for stepping through with a debugger."""
+
+
+def check_submitit(options: dict[str, Any]) -> None:
+    """Refuse a ``hydra.launcher.submitit`` block that cannot work, by its key."""
+    cluster = options.get("cluster")
+    if cluster not in CLUSTERS:
+        raise ConfigError(f"hydra.launcher.submitit.cluster: must be one of "
+                          f"{', '.join(CLUSTERS)}, got {cluster!r}")
+    if not options.get("folder"):
+        raise ConfigError("hydra.launcher.submitit.folder: where submitit keeps each job's "
+                          "pickles and logs (e.g. ${hydra.sweep.dir}/.submitit/%j); got "
+                          f"{options.get('folder')!r}")
+
+
+def executor(options: dict[str, Any]) -> Any:
+    """A submitit executor for ``options`` (``cluster``, ``folder``, and any parameter of
+    ``submitit.AutoExecutor.update_parameters``: ``timeout_min``, ``cpus_per_task``,
+    ``gpus_per_node``, ``mem_gb``, ``slurm_partition``, ``slurm_account`` …; null values
+    are left out)."""
+    import submitit
+
+    check_submitit(options)
+    params = {k: v for k, v in options.items() if k not in ("cluster", "folder")
+              and v is not None}
+    try:
+        ex = submitit.AutoExecutor(folder=str(options["folder"]), cluster=options["cluster"])
+    except RuntimeError as e:  # cluster=slurm where there is no SLURM
+        raise ConfigError(
+            f"hydra.launcher.submitit.cluster: {options['cluster']}: {e} (on a machine "
+            "without it, hydra/launcher=population_submitit_local runs the same jobs here)"
+            ) from None
+    try:
+        ex.update_parameters(**params)
+    except (ValueError, NameError) as e:  # submitit names the parameter it does not know
+        raise ConfigError(f"hydra.launcher.submitit: {e}") from None
+    return ex
+
+
+def check_executor(options: dict[str, Any]) -> None:
+    """:func:`executor` for ``options`` in a scratch folder: its error (a cluster that is
+    not there, a parameter submitit does not know) before the launcher does anything."""
+    check_submitit(options)
+    with tempfile.TemporaryDirectory() as scratch:
+        executor({**options, "folder": str(Path(scratch, "%j"))})
+
+
+def population_job(jobs: list[Any], impl: str, threads: int) -> list[JobReturn]:
+    """A submitted population: :func:`egac.population.sweep.train_unit` on this node, with
+    ``threads`` torch threads (0: $OMP_NUM_THREADS, else the cores this job may use — on
+    SLURM its ``cpus_per_task``)."""
+    from egac.population.sweep import Unit, _console_logging, train_unit
+
+    _console_logging(jobs[0].config)
+    return train_unit(Unit(jobs), impl, threads or resolve_threads(0))
+
+
+def solo_job(hydra_context: HydraContext, task_function: TaskFunction, config: Any,
+             singleton_state: dict[Any, Any]) -> JobReturn:
+    """A submitted solo job: Hydra's ``run_job`` in the launcher's Hydra state, as Hydra's
+    own submitit launcher runs a job (its torch threads are the run's own ``threads``)."""
+    Singleton.set_state(singleton_state)
+    setup_globals()
+    return run_job(hydra_context=hydra_context, task_function=task_function, config=config,
+                   job_dir_key="hydra.sweep.dir", job_subdir_key="hydra.sweep.subdir")
+
+
+def _failed(job: Any, err: BaseException) -> JobReturn:
+    from egac.population.sweep import _job_return
+
+    return _job_return(job, err, failed=True)
+
+
+def why_failed(e: BaseException) -> str:
+    """One line for a submitted job's failure: the exception that ended it, or that its
+    process died without a result."""
+    from submitit.core.utils import FailedJobError, UncompletedJobError
+
+    lines = [x.strip() for x in str(e).splitlines() if x.strip().strip("-")]
+    if isinstance(e, UncompletedJobError):
+        return ("its process ended without a result (killed, out of memory, or past "
+                "hydra.launcher.submitit.timeout_min)")
+    if isinstance(e, FailedJobError) and lines:
+        return lines[-1]  # the trace's last line: the exception
+    return lines[0] if lines else type(e).__name__
+
+
+def run_units(ex: Any, units: Sequence[Any], options: dict[str, Any],
+              hydra_context: HydraContext, task_function: TaskFunction, impl: str,
+              threads: int) -> dict[int, JobReturn]:
+    """Submit every unit as one job of the submitit executor ``ex`` (:func:`executor` of
+    ``options``) and wait for all; each job's returns by its index in the sweep (module
+    doc)."""
+    submitted: list[tuple[Any, Any]] = []
+    state = Singleton.get_state()
+    # On SLURM one job array for the whole sweep.
+    with ex.batch() if options["cluster"] == "slurm" else contextlib.nullcontext():
+        for unit in units:
+            if unit.solo_reason is None:
+                sj = ex.submit(population_job, unit.jobs, impl, threads)
+            else:
+                sj = ex.submit(solo_job, hydra_context, task_function, unit.jobs[0].config,
+                               state)
+            submitted.append((unit, sj))
+    for n, (unit, sj) in enumerate(submitted):
+        what = ("as one population" if unit.solo_reason is None
+                else f"solo ({unit.solo_reason})")
+        log.info("unit %d/%d: job%s %s %s: submitit %s job %s, log %s", n + 1, len(units),
+                 "s" * (len(unit.jobs) > 1), ", ".join(str(j.idx) for j in unit.jobs),
+                 what, options["cluster"], sj.job_id, sj.paths.stderr)
+    returns: dict[int, JobReturn] = {}
+    for unit, sj in submitted:
+        try:
+            result = sj.result()
+            rets = result if unit.solo_reason is None else [result]
+        except Exception as e:  # the job died: its members fail, the others go on
+            err = RuntimeError(f"submitit job {sj.job_id} failed: {why_failed(e)}; its log: "
+                               f"{sj.paths.stderr}")
+            log.error("jobs %s: %s", ", ".join(str(j.idx) for j in unit.jobs), err)
+            rets = [_failed(job, err) for job in unit.jobs]
+        for job, ret in zip(unit.jobs, rets, strict=True):
+            returns[job.idx] = ret
+    unused = Path(str(options["folder"]))  # the folder named with %j itself stays empty
+    if "%j" in unused.name and unused.is_dir() and not any(unused.iterdir()):
+        unused.rmdir()
+    return returns
+
