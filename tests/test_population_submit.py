@@ -37,9 +37,33 @@ def runs(d: Path) -> list[Path]:
     return sorted(p for p in d.iterdir() if p.is_dir() and not p.name.startswith("."))
 
 
-def test_a_submitit_sweep_writes_what_the_population_sweep_writes(tmp_path: Path) -> None:
-    grid = ("+algo=egac", "seed=0,1,2", "hydra.launcher.max_members=2")
-    sub = sweep(tmp_path, "sub", *grid, *LOCAL)
+GRID = ("+algo=egac", "seed=0,1,2", "hydra.launcher.max_members=2")
+"""A population of two and a solo job (a population of one)."""
+
+
+@pytest.fixture(scope="module")
+def here(tmp_path_factory: pytest.TempPathFactory) -> analysis.SweepData:
+    """:data:`GRID` through ``hydra/launcher=population``, on this machine."""
+    d = tmp_path_factory.mktemp("here")
+    proc = sweep(d, "here", *GRID, "hydra/launcher=population")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return analysis.load(d / "here")
+
+
+def same_runs(a: analysis.SweepData, b: analysis.SweepData) -> None:
+    """The same runs, bit for bit, but for wall times and paths."""
+    assert len(a.runs) == len(b.runs) == 3
+    cols = [c for c in b.runs.columns if c not in ("training_time_s", "path")]
+    pd.testing.assert_frame_equal(a.runs[cols].sort_values("run", ignore_index=True),
+                                  b.runs[cols].sort_values("run", ignore_index=True))
+    keys = ["run", "episode", "step", "return", "length", "success"]
+    pd.testing.assert_frame_equal(a.episodes[keys].sort_values(keys[:2], ignore_index=True),
+                                  b.episodes[keys].sort_values(keys[:2], ignore_index=True))
+
+
+def test_a_submitit_sweep_writes_what_the_population_sweep_writes(
+        tmp_path: Path, here: analysis.SweepData) -> None:
+    sub = sweep(tmp_path, "sub", *GRID, *LOCAL)
     assert sub.returncode == 0, sub.stderr[-3000:]
     err = sub.stderr
     # A population of two and a solo job (a population of one), each its own submitit job.
@@ -50,16 +74,7 @@ def test_a_submitit_sweep_writes_what_the_population_sweep_writes(tmp_path: Path
     assert len(logs) == 2
     assert any("population of 2 members done" in p.read_text() for p in logs)
     assert not (tmp_path / "sub" / ".submitit" / "%j").exists()
-    here = sweep(tmp_path, "here", *grid, "hydra/launcher=population")
-    assert here.returncode == 0, here.stderr[-3000:]
-    a, b = analysis.load(tmp_path / "sub"), analysis.load(tmp_path / "here")
-    assert len(a.runs) == 3
-    cols = [c for c in b.runs.columns if c not in ("training_time_s", "path")]
-    pd.testing.assert_frame_equal(a.runs[cols].sort_values("run", ignore_index=True),
-                                  b.runs[cols].sort_values("run", ignore_index=True))
-    keys = ["run", "episode", "step", "return", "length", "success"]
-    pd.testing.assert_frame_equal(a.episodes[keys].sort_values(keys[:2], ignore_index=True),
-                                  b.episodes[keys].sort_values(keys[:2], ignore_index=True))
+    same_runs(analysis.load(tmp_path / "sub"), here)
     for d in runs(tmp_path / "sub"):
         assert (d / "checkpoints" / "step_000000300.pt").exists()
         assert (d / ".hydra" / "overrides.yaml").exists()
@@ -154,3 +169,46 @@ def test_population_slurm_composes_and_is_refused_where_there_is_no_slurm(
     assert ("hydra.launcher.submitit.cluster: slurm: Could not detect \"srun\"" in proc.stderr
             and "population_submitit_local runs the same jobs here" in proc.stderr), proc.stderr
     assert not (tmp_path / "s").exists()  # refused before the sweep dir was made
+
+
+RAY = ("hydra/launcher=population_ray", "hydra.launcher.ray.init.num_cpus=2")
+
+
+def test_a_ray_sweep_writes_what_the_population_sweep_writes(
+        tmp_path: Path, here: analysis.SweepData) -> None:
+    proc = sweep(tmp_path, "ray", *GRID, *RAY)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert re.search(r"unit 1/2: jobs 0, 1 as one population: Ray task [0-9a-f]+", proc.stderr)
+    assert re.search(r"unit 2/2: job 2 solo \(a population of one is a solo run\): Ray task",
+                     proc.stderr)
+    same_runs(analysis.load(tmp_path / "ray"), here)
+
+
+def _ray_task(name: str) -> int:
+    """The pid of the first process Ray has titled ``ray::<name>`` (a worker running it)."""
+    for _ in range(1200):
+        for p in Path("/proc").iterdir():
+            try:
+                if p.name.isdigit() and (p / "cmdline").read_bytes().startswith(
+                        f"ray::{name}".encode()):
+                    return int(p.name)
+            except OSError:
+                continue
+        time.sleep(0.05)
+    raise AssertionError(f"no Ray worker ran {name}")
+
+
+def test_a_killed_ray_task_fails_its_jobs_alone(tmp_path: Path) -> None:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
+    args = ("+algo=egac,ddpg", "seed=0,1", *RAY)
+    proc = subprocess.Popen(command(tmp_path / "s", *args), cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    os.kill(_ray_task("population_job"), signal.SIGKILL)  # one of the two populations
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode != 0, err[-3000:]
+    failed = re.findall(r"jobs (0, 1|2, 3): Ray task [0-9a-f]+ failed: (\w+)", err)
+    assert len(failed) == 1, err[-3000:]
+    assert failed[0][1] in ("WorkerCrashedError", "OutOfMemoryError", "RayTaskError")
+    algo = "egac" if failed[0][0] == "0, 1" else "ddpg"
+    for d in runs(tmp_path / "s"):  # the other population finished
+        assert (d / "final_eval.csv").exists() != (algo in d.name), d.name

@@ -1,5 +1,6 @@
 """Populations as cluster jobs: ``hydra/launcher=population_slurm`` (and
-``population_submitit_local``, the same code path on this machine).
+``population_submitit_local``, the same code path on this machine) and
+``hydra/launcher=population_ray``.
 
 With ``hydra.launcher.backend=submitit`` the population launcher plans a sweep as it always
 does (:func:`egac.population.sweep.plan`: one population per group of jobs that can share a
@@ -10,6 +11,10 @@ with :func:`egac.population.sweep.train_unit`, as a worker process of ``processe
 would; a solo unit's job runs Hydra's ``run_job``, as Hydra's submitit launcher does. So a
 sweep of 16 settings × 10 seeds is a handful of cluster jobs, each one population (on a GPU
 node, K in the hundreds), and its run dirs are what a local population sweep writes.
+
+With ``hydra.launcher.backend=ray`` every unit is one Ray task instead (:func:`run_units_ray`:
+a local Ray cluster, or the one at ``ray.init.address``), with the resources of
+``ray.remote``.
 
 The launcher waits for every job. A job that dies (killed, out of time, out of memory)
 fails its members' jobs with submitit's reason and the path of its log; the other jobs go
@@ -165,3 +170,81 @@ def run_units(ex: Any, units: Sequence[Any], options: dict[str, Any],
         unused.rmdir()
     return returns
 
+
+
+# ---------------------------------------------------------------------------------- Ray
+def check_ray(options: dict[str, Any]) -> None:
+    """Refuse a ``hydra.launcher.ray`` block that cannot work, by its key."""
+    for key in options:
+        if key not in ("init", "remote"):
+            raise ConfigError(f"hydra.launcher.ray.{key}: unknown; the block has init (for "
+                              "ray.init) and remote (for ray.remote)")
+    remote = options.get("remote") or {}
+    if remote.get("max_retries", 0) != 0:
+        raise ConfigError(
+            f"hydra.launcher.ray.remote.max_retries: must be 0, got {remote['max_retries']}: "
+            "a retried population would start again over its members' run dirs; re-run the "
+            "sweep instead, which resumes them from their checkpoints")
+
+
+def _ray_solo_job(hydra_context: HydraContext, task_function: TaskFunction, config: Any,
+                  singleton_state: dict[Any, Any]) -> JobReturn:
+    """:func:`solo_job` with Hydra's config set, as Hydra's Ray launcher runs a job."""
+    from hydra.core.hydra_config import HydraConfig
+
+    setup_globals()
+    Singleton.set_state(singleton_state)
+    HydraConfig.instance().set_config(config)
+    return solo_job(hydra_context, task_function, config, singleton_state)
+
+
+def run_units_ray(units: Sequence[Any], options: dict[str, Any],
+                  hydra_context: HydraContext, task_function: TaskFunction, impl: str,
+                  threads: int) -> dict[int, JobReturn]:
+    """Every unit as one Ray task (a population: :func:`population_job`; a solo job:
+    Hydra's ``run_job``), on the cluster ``ray.init(**options["init"])`` joins or starts
+    (shut down at the end if this call started it), each task with
+    ``ray.remote(**options["remote"])``'s resources (``max_retries`` 0: :func:`check_ray`);
+    waits for all; each job's returns by its index in the sweep."""
+    import ray
+
+    check_ray(options)
+    init = dict(options.get("init") or {})
+    # As Hydra's Ray launcher: a small object store, enough for job returns.
+    init.setdefault("object_store_memory", 78643200)
+    remote = {"max_retries": 0, **(options.get("remote") or {})}
+    started = not ray.is_initialized()
+    if started:
+        ray.init(**{k: v for k, v in init.items() if v is not None})
+    try:
+        pop = ray.remote(**remote)(population_job)
+        solo = ray.remote(**remote)(_ray_solo_job)
+        state = Singleton.get_state()
+        refs = []
+        for n, unit in enumerate(units):
+            if unit.solo_reason is None:
+                ref = pop.remote(unit.jobs, impl, threads)
+            else:
+                ref = solo.remote(hydra_context, task_function, unit.jobs[0].config, state)
+            refs.append((unit, ref))
+            log.info("unit %d/%d: job%s %s %s: Ray task %s", n + 1, len(units),
+                     "s" * (len(unit.jobs) > 1), ", ".join(str(j.idx) for j in unit.jobs),
+                     "as one population" if unit.solo_reason is None
+                     else f"solo ({unit.solo_reason})", ref.task_id().hex())
+        returns: dict[int, JobReturn] = {}
+        for unit, ref in refs:
+            try:
+                result = ray.get(ref)
+                rets = result if unit.solo_reason is None else [result]
+            except ray.exceptions.RayError as e:  # the task died: its members fail
+                lines = [x.strip() for x in str(e).splitlines() if x.strip()]
+                err = RuntimeError(f"Ray task {ref.task_id().hex()} failed: "
+                                   f"{type(e).__name__}: {lines[-1] if lines else ''}")
+                log.error("jobs %s: %s", ", ".join(str(j.idx) for j in unit.jobs), err)
+                rets = [_failed(job, err) for job in unit.jobs]
+            for job, ret in zip(unit.jobs, rets, strict=True):
+                returns[job.idx] = ret
+        return returns
+    finally:
+        if started:
+            ray.shutdown()

@@ -370,23 +370,25 @@ def launch(hydra_context: HydraContext, config: DictConfig, task_function: TaskF
            job_overrides: Sequence[Sequence[str]], initial_job_idx: int, *, impl: str,
            max_members: int, memory_budget_gb: float | None, threads: int,
            processes: int = 1, run_solo: Callable[..., JobReturn] = run_job,
-           backend: str = "processes", submitit: dict[str, Any] | None = None
-           ) -> list[JobReturn]:
+           backend: str = "processes", submitit: dict[str, Any] | None = None,
+           ray: dict[str, Any] | None = None) -> list[JobReturn]:
     """Run the sweep's jobs as populations (module doc); one :class:`JobReturn` per job, in
     the order of ``job_overrides``. ``processes``: populations trained side by side (0:
     one per usable core), each with ``threads`` torch threads (0: one process takes
     $OMP_NUM_THREADS, else the usable cores; several share the usable cores out).
     ``backend="submitit"``: every unit is a submitit job instead (SLURM or this machine,
     the ``submitit`` options; :mod:`egac.population.submit`), ``threads`` 0 resolved on
-    the node."""
+    the node; ``backend="ray"``: every unit a Ray task (the ``ray`` options)."""
     configure_log(config.hydra.hydra_logging, config.hydra.verbose)
     sweep_dir = Path(str(config.hydra.sweep.dir))
     sweep_dir.mkdir(parents=True, exist_ok=True)
     # backend=submitit: an executor that cannot be made is refused before any job starts.
     ex = submit.executor(submitit or {}) if backend == "submitit" else None
+    if backend == "ray":
+        submit.check_ray(ray or {})
     usable = provenance.usable_cores()
     processes = processes or usable
-    if backend == "processes":
+    if backend == "processes":  # elsewhere 0 is resolved where the population trains
         threads = threads or (resolve_threads(0) if processes == 1
                               else max(1, usable // processes))
     jobs = [compose_job(hydra_context, config, overrides, initial_job_idx + i)
@@ -405,6 +407,10 @@ def launch(hydra_context: HydraContext, config: DictConfig, task_function: TaskF
     if ex is not None:
         returns.update(submit.run_units(ex, units, submitit or {}, hydra_context,
                                         task_function, impl, threads))
+        return [returns[initial_job_idx + i] for i in range(len(job_overrides))]
+    if backend == "ray":
+        returns.update(submit.run_units_ray(units, ray or {}, hydra_context, task_function,
+                                            impl, threads))
         return [returns[initial_job_idx + i] for i in range(len(job_overrides))]
     pops = [u for u in units if u.solo_reason is None]
     solos = [u for u in units if u.solo_reason is not None]

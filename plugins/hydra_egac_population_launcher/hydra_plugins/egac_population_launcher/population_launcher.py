@@ -41,14 +41,29 @@ class PopulationLauncherConf:
     (torch.func over the solo networks); see egac/population/learner.py."""
     backend: str = "processes"
     """Where the populations train: ``processes`` (this machine: the launcher's process,
-    or ``processes`` workers) or ``submitit`` (each population, and each solo job, one
+    or ``processes`` workers), ``submitit`` (each population, and each solo job, one
     submitit job: SLURM or this machine; ``hydra/launcher=population_slurm``,
-    ``population_submitit_local``; egac/population/submit.py)."""
+    ``population_submitit_local``) or ``ray`` (each one Ray task;
+    ``hydra/launcher=population_ray``); egac/population/submit.py."""
     submitit: Dict[str, Any] = field(default_factory=dict)  # noqa: UP006
     """backend=submitit: ``cluster`` (local | slurm | debug), ``folder`` (submitit's job
     files and logs) and any parameter of submitit's ``AutoExecutor.update_parameters``
     (``timeout_min``, ``cpus_per_task``, ``gpus_per_node``, ``mem_gb``,
     ``slurm_partition`` …; null ones are left out)."""
+    ray: Dict[str, Any] = field(default_factory=dict)  # noqa: UP006
+    """backend=ray: ``init`` (keyword arguments of ``ray.init``: ``address`` null starts a
+    local cluster) and ``remote`` (of ``ray.remote``: each task's ``num_cpus``,
+    ``num_gpus``)."""
+
+
+def _plain(block: Any) -> dict[str, Any]:
+    from omegaconf import OmegaConf
+
+    if block is None:
+        return {}
+    if OmegaConf.is_config(block):
+        return OmegaConf.to_container(block, resolve=True)
+    return dict(block)
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="population",
@@ -58,7 +73,7 @@ ConfigStore.instance().store(group="hydra/launcher", name="population",
 class PopulationLauncher(Launcher):
     def __init__(self, max_members: int = 64, memory_budget_gb: float | None = None,
                  threads: int = 0, impl: str = "bmm", processes: int = 1,
-                 backend: str = "processes", submitit: Any = None) -> None:
+                 backend: str = "processes", submitit: Any = None, ray: Any = None) -> None:
         if max_members < 1:
             raise ValueError(f"hydra.launcher.max_members: must be >= 1, got {max_members}")
         if memory_budget_gb is not None and not memory_budget_gb > 0:
@@ -70,29 +85,28 @@ class PopulationLauncher(Launcher):
             raise ValueError(f"hydra.launcher.processes: must be >= 0, got {processes}")
         if impl not in ("bmm", "vmap"):
             raise ValueError(f"hydra.launcher.impl: must be bmm or vmap, got {impl!r}")
-        if backend not in ("processes", "submitit"):
-            raise ValueError("hydra.launcher.backend: must be processes or submitit, got "
-                             f"{backend!r}")
-        options: dict[str, Any] = {}
-        if submitit is not None:
-            from omegaconf import OmegaConf
+        if backend not in ("processes", "submitit", "ray"):
+            raise ValueError("hydra.launcher.backend: must be processes, submitit or ray, "
+                             f"got {backend!r}")
+        options, ray_options = _plain(submitit), _plain(ray)
+        if backend != "processes" and processes != 1:
+            raise ValueError(
+                f"hydra.launcher.processes: {processes} workers on this machine, but "
+                f"backend={backend} runs every population as its own {backend} job; leave "
+                "processes at 1 (and give each job its cores in the backend's block)")
+        if backend == "ray":
+            from egac.population.submit import check_ray
 
-            options = (OmegaConf.to_container(submitit, resolve=True)
-                       if OmegaConf.is_config(submitit) else dict(submitit))
+            check_ray(ray_options)
         if backend == "submitit":
             from egac.population.submit import check_executor
 
             check_executor(options)  # a cluster that is not there, a parameter misspelt
-            if processes != 1:
-                raise ValueError(
-                    f"hydra.launcher.processes: {processes} workers on this machine, but "
-                    "backend=submitit runs every population as its own submitit job; leave "
-                    "processes at 1 (and set the job's cores with "
-                    "hydra.launcher.submitit.cpus_per_task)")
         self.options: dict[str, Any] = dict(max_members=max_members,
                                             memory_budget_gb=memory_budget_gb,
                                             threads=threads, impl=impl, processes=processes,
-                                            backend=backend, submitit=options)
+                                            backend=backend, submitit=options,
+                                            ray=ray_options)
         self.config: Optional[DictConfig] = None  # noqa: UP045
         self.task_function: Optional[TaskFunction] = None  # noqa: UP045
         self.hydra_context: Optional[HydraContext] = None  # noqa: UP045
