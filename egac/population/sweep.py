@@ -16,7 +16,9 @@ The launcher (``hydra_plugins/egac_population_launcher``) hands every job of a m
    (:func:`fill` first splits the populations until each worker has one); a group of one
    job, and a job whose learner or settings a population does not train
    (:func:`why_solo`), runs as a solo job (:func:`hydra.core.utils.run_job`) in this
-   process.
+   process. With ``backend`` ``submitit`` or ``ray`` every unit, population or solo job,
+   is one cluster job instead (:mod:`egac.population.submit`: SLURM, submitit's local
+   executor, Ray).
 
 Every member writes its own run dir exactly as a solo job of the sweep would, so
 ``egac.analysis.load``, TensorBoard and ``egac.evaluate`` read a population sweep as they
