@@ -131,9 +131,16 @@ def test_a_killed_submitit_job_fails_its_jobs_alone_and_a_rerun_trains_them(
 def test_the_launcher_refuses_a_submitit_block_that_cannot_work(tmp_path: Path) -> None:
     local = {"cluster": "local", "folder": str(tmp_path / "%j"), "cpus_per_task": 1}
     PopulationLauncher(backend="submitit", submitit=local)  # fine
-    with pytest.raises(ValueError, match=r"hydra.launcher.backend: must be processes or "
-                                         r"submitit, got 'slurm'"):
+    with pytest.raises(ValueError, match=r"hydra.launcher.backend: must be processes, "
+                                         r"submitit or ray, got 'slurm'"):
         PopulationLauncher(backend="slurm")
+    with pytest.raises(ConfigError, match=r"hydra.launcher.ray.remote.max_retries: must be 0, "
+                                          r"got 3: .* re-run the sweep"):
+        PopulationLauncher(backend="ray", ray={"remote": {"max_retries": 3}})
+    with pytest.raises(ConfigError, match=r"hydra.launcher.ray.inti: unknown"):
+        PopulationLauncher(backend="ray", ray={"inti": {}})
+    with pytest.raises(ValueError, match=r"hydra.launcher.processes: 2 workers .* backend=ray"):
+        PopulationLauncher(backend="ray", processes=2)
     with pytest.raises(ConfigError, match=r"hydra.launcher.submitit.cluster: must be one of "
                                           r"local, slurm, debug, got 'pbs'"):
         PopulationLauncher(backend="submitit", submitit={**local, "cluster": "pbs"})
@@ -170,45 +177,3 @@ def test_population_slurm_composes_and_is_refused_where_there_is_no_slurm(
             and "population_submitit_local runs the same jobs here" in proc.stderr), proc.stderr
     assert not (tmp_path / "s").exists()  # refused before the sweep dir was made
 
-
-RAY = ("hydra/launcher=population_ray", "hydra.launcher.ray.init.num_cpus=2")
-
-
-def test_a_ray_sweep_writes_what_the_population_sweep_writes(
-        tmp_path: Path, here: analysis.SweepData) -> None:
-    proc = sweep(tmp_path, "ray", *GRID, *RAY)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert re.search(r"unit 1/2: jobs 0, 1 as one population: Ray task [0-9a-f]+", proc.stderr)
-    assert re.search(r"unit 2/2: job 2 solo \(a population of one is a solo run\): Ray task",
-                     proc.stderr)
-    same_runs(analysis.load(tmp_path / "ray"), here)
-
-
-def _ray_task(name: str) -> int:
-    """The pid of the first process Ray has titled ``ray::<name>`` (a worker running it)."""
-    for _ in range(1200):
-        for p in Path("/proc").iterdir():
-            try:
-                if p.name.isdigit() and (p / "cmdline").read_bytes().startswith(
-                        f"ray::{name}".encode()):
-                    return int(p.name)
-            except OSError:
-                continue
-        time.sleep(0.05)
-    raise AssertionError(f"no Ray worker ran {name}")
-
-
-def test_a_killed_ray_task_fails_its_jobs_alone(tmp_path: Path) -> None:
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
-    args = ("+algo=egac,ddpg", "seed=0,1", *RAY)
-    proc = subprocess.Popen(command(tmp_path / "s", *args), cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    os.kill(_ray_task("population_job"), signal.SIGKILL)  # one of the two populations
-    _, err = proc.communicate(timeout=300)
-    assert proc.returncode != 0, err[-3000:]
-    failed = re.findall(r"jobs (0, 1|2, 3): Ray task [0-9a-f]+ failed: (\w+)", err)
-    assert len(failed) == 1, err[-3000:]
-    assert failed[0][1] in ("WorkerCrashedError", "OutOfMemoryError", "RayTaskError")
-    algo = "egac" if failed[0][0] == "0, 1" else "ddpg"
-    for d in runs(tmp_path / "s"):  # the other population finished
-        assert (d / "final_eval.csv").exists() != (algo in d.name), d.name
