@@ -15,16 +15,19 @@ from pathlib import Path
 import pandas as pd
 import pytest
 from hydra_plugins.egac_population_launcher.population_launcher import PopulationLauncher
+from submitit.core.utils import FailedJobError
 
 from egac import analysis
 from egac.checks import ConfigError
+from egac.population import submit
 
 SHORT = ("+experiment=smoke", "train.total_steps=300", "env.max_episode_steps=40")
 LOCAL = ("hydra/launcher=population_submitit_local",)
 
 
-def command(out: Path, *args: str) -> list[str]:
-    return [sys.executable, "-m", "egac.train", "-m", *args, *SHORT, f"hydra.sweep.dir={out}"]
+def command(out: Path, *args: str, steps: int = 300) -> list[str]:
+    return [sys.executable, "-m", "egac.train", "-m", *args, *SHORT[:1],
+            f"train.total_steps={steps}", *SHORT[2:], f"hydra.sweep.dir={out}"]
 
 
 def sweep(cwd: Path, out: str, *args: str) -> subprocess.CompletedProcess[str]:
@@ -78,6 +81,22 @@ def test_a_submitit_sweep_writes_what_the_population_sweep_writes(
     for d in runs(tmp_path / "sub"):
         assert (d / "checkpoints" / "step_000000300.pt").exists()
         assert (d / ".hydra" / "overrides.yaml").exists()
+    # The population's job started again from its own submission, as SLURM requeues a job
+    # (its pickle unchanged, members not marked for resuming): it resumes them from their
+    # checkpoints (at the end already: nothing trained, nothing rewritten).
+    pop = next(p for p in logs if "population of 2 members done" in p.read_text())
+    pickle = next(pop.parent.glob("*_submitted.pkl"))
+    before = {d: (d / "episodes.csv").read_bytes() for d in runs(tmp_path / "sub")}
+    again = subprocess.run(
+        [sys.executable, "-c", "import sys\n"
+         "from submitit.core.utils import DelayedSubmission\n"
+         "rets = DelayedSubmission.load(sys.argv[1]).result()\n"
+         "print('statuses', *[r.status.name for r in rets])", str(pickle)],
+        env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True,
+        timeout=300)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "statuses COMPLETED COMPLETED" in again.stdout
+    assert before == {d: (d / "episodes.csv").read_bytes() for d in runs(tmp_path / "sub")}
 
 
 def _children(pid: int) -> list[int]:
@@ -149,6 +168,11 @@ def test_the_launcher_refuses_a_submitit_block_that_cannot_work(tmp_path: Path) 
     with pytest.raises(ValueError, match=r"hydra.launcher.processes: 2 workers .* leave "
                                          r"processes at 1"):
         PopulationLauncher(backend="submitit", submitit=local, processes=2)
+    with pytest.raises(ConfigError, match=r"hydra.launcher.submitit.nodes: must be 1, got 2"):
+        PopulationLauncher(backend="submitit", submitit={**local, "nodes": 2})
+    with pytest.raises(ConfigError, match=r"hydra.launcher.ray.init.num_cpus: must be null "
+                                          r"with init.address \(auto\)"):
+        PopulationLauncher(backend="ray", ray={"init": {"address": "auto", "num_cpus": 2}})
     with pytest.raises(ConfigError, match=r"hydra.launcher.submitit.folder"):
         PopulationLauncher(backend="submitit", submitit={"cluster": "local"})
     if not any(Path(p, "srun").exists() for p in os.environ.get("PATH", "").split(":")):
@@ -177,3 +201,15 @@ def test_population_slurm_composes_and_is_refused_where_there_is_no_slurm(
             and "population_submitit_local runs the same jobs here" in proc.stderr), proc.stderr
     assert not (tmp_path / "s").exists()  # refused before the sweep dir was made
 
+
+
+def test_a_failed_job_is_reported_by_its_exception(tmp_path: Path) -> None:
+    """A job that raised (submitit's FailedJobError, a kind of UncompletedJobError) reads as
+    its exception, not as a job that died (the other kind: the kill test above)."""
+    ex = submit.executor({"cluster": "local", "folder": str(tmp_path / "%j"),
+                          "timeout_min": 5})
+    job = ex.submit(int, "not a number")
+    with pytest.raises(FailedJobError) as e:
+        job.result()
+    assert (submit.why_failed(e.value)
+            == "ValueError: invalid literal for int() with base 10: 'not a number'")

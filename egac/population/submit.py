@@ -26,7 +26,10 @@ before anything is submitted).
 from __future__ import annotations
 
 import contextlib
+import copy
 import logging
+import os
+import re
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -52,6 +55,12 @@ def check_submitit(options: dict[str, Any]) -> None:
     if cluster not in CLUSTERS:
         raise ConfigError(f"hydra.launcher.submitit.cluster: must be one of "
                           f"{', '.join(CLUSTERS)}, got {cluster!r}")
+    for key in ("nodes", "tasks_per_node"):
+        if options.get(key) not in (None, 1):
+            raise ConfigError(
+                f"hydra.launcher.submitit.{key}: must be 1, got {options[key]}: a population "
+                "trains in one process, and every further task would train it again into "
+                "the same run dirs (give it more cores with cpus_per_task)")
     if not options.get("folder"):
         raise ConfigError("hydra.launcher.submitit.folder: where submitit keeps each job's "
                           "pickles and logs (e.g. ${hydra.sweep.dir}/.submitit/%j); got "
@@ -90,14 +99,35 @@ def check_executor(options: dict[str, Any]) -> None:
         executor({**options, "folder": str(Path(scratch, "%j"))})
 
 
+def node_threads(threads: int) -> int:
+    """A population job's torch threads on its node: ``threads``, or for 0 SLURM's
+    ``$SLURM_CPUS_PER_TASK`` where set, else :func:`egac.config.resolve_threads` (
+    ``$OMP_NUM_THREADS``, else the cores this process may use). (Ray tasks are given their
+    ``num_cpus``: :func:`run_units_ray`.)"""
+    if threads:
+        return threads
+    slurm = os.environ.get("SLURM_CPUS_PER_TASK", "")
+    return int(slurm) if slurm.isdigit() and int(slurm) > 0 else resolve_threads(0)
+
+
 def population_job(jobs: list[Any], impl: str, threads: int) -> list[JobReturn]:
     """A submitted population: :func:`egac.population.sweep.train_unit` on this node, with
-    ``threads`` torch threads (0: $OMP_NUM_THREADS, else the cores this job may use — on
-    SLURM its ``cpus_per_task``)."""
-    from egac.population.sweep import Unit, _console_logging, train_unit
+    :func:`node_threads` torch threads. Each member is prepared again here first
+    (:func:`egac.population.sweep.prepare`), so that a job SLURM or submitit starts again
+    (requeued after a preemption or a node failure) resumes its members from the
+    checkpoints its first run left instead of starting over them; a member that cannot
+    start fails alone."""
+    from egac.population.sweep import Unit, _console_logging, _job_return, prepare, train_unit
 
     _console_logging(jobs[0].config)
-    return train_unit(Unit(jobs), impl, threads or resolve_threads(0))
+    for job in jobs:
+        job.error = None
+        prepare(job)
+    ok = [job for job in jobs if job.error is None]
+    rets = {id(job): ret for job, ret in zip(
+        ok, train_unit(Unit(ok), impl, node_threads(threads)) if ok else [], strict=True)}
+    return [rets[id(job)] if job.error is None else _job_return(job, job.error, failed=True)
+            for job in jobs]
 
 
 def solo_job(hydra_context: HydraContext, task_function: TaskFunction, config: Any,
@@ -108,6 +138,20 @@ def solo_job(hydra_context: HydraContext, task_function: TaskFunction, config: A
     setup_globals()
     return run_job(hydra_context=hydra_context, task_function=task_function, config=config,
                    job_dir_key="hydra.sweep.dir", job_subdir_key="hydra.sweep.subdir")
+
+
+def absolute_sweep_dirs(units: Sequence[Any]) -> None:
+    """Every job's ``hydra.sweep.dir`` made absolute, as the launcher's machine resolves it,
+    so that a job writes there (a solo job's run dir, a member's set-aside partial run)
+    from a node whose working directory is elsewhere (a remote Ray worker's)."""
+    from omegaconf import open_dict, read_write
+
+    for unit in units:
+        for job in unit.jobs:
+            cfg = copy.deepcopy(job.config)
+            with read_write(cfg.hydra.sweep), open_dict(cfg.hydra.sweep):
+                cfg.hydra.sweep.dir = str(Path(str(cfg.hydra.sweep.dir)).absolute())
+            job.config = cfg
 
 
 def _failed(job: Any, err: BaseException) -> JobReturn:
@@ -121,12 +165,17 @@ def why_failed(e: BaseException) -> str:
     process died without a result."""
     from submitit.core.utils import FailedJobError, UncompletedJobError
 
-    lines = [x.strip() for x in str(e).splitlines() if x.strip().strip("-")]
+    text = str(e)
+    if isinstance(e, FailedJobError):  # (a subclass of UncompletedJobError)
+        # "... failed during processing with trace:\n----...\n<trace>\n----...\n<paths>"
+        parts = [p for p in re.split(r"\n-{10,}\n", text) if p.strip()]
+        trace = parts[1] if len(parts) > 1 else text
+        lines = [x.strip() for x in trace.splitlines() if x.strip()]
+        return lines[-1] if lines else type(e).__name__  # the exception, the trace's last
     if isinstance(e, UncompletedJobError):
         return ("its process ended without a result (killed, out of memory, or past "
                 "hydra.launcher.submitit.timeout_min)")
-    if isinstance(e, FailedJobError) and lines:
-        return lines[-1]  # the trace's last line: the exception
+    lines = [x.strip() for x in text.splitlines() if x.strip()]
     return lines[0] if lines else type(e).__name__
 
 
@@ -137,7 +186,26 @@ def run_units(ex: Any, units: Sequence[Any], options: dict[str, Any],
     ``options``) and wait for all; each job's returns by its index in the sweep (module
     doc)."""
     submitted: list[tuple[Any, Any]] = []
+    try:
+        return _submit_and_wait(ex, units, options, hydra_context, task_function, impl,
+                                threads, submitted)
+    except BaseException:  # interrupted (Ctrl-C): no job goes on writing into the sweep
+        for _, sj in submitted:
+            with contextlib.suppress(Exception):
+                sj.cancel(check=False)
+        raise
+    finally:
+        unused = Path(str(options["folder"]))  # the folder named with %j itself stays empty
+        if "%j" in unused.name and unused.is_dir() and not any(unused.iterdir()):
+            unused.rmdir()
+
+
+def _submit_and_wait(ex: Any, units: Sequence[Any], options: dict[str, Any],
+                     hydra_context: HydraContext, task_function: TaskFunction, impl: str,
+                     threads: int, submitted: list[tuple[Any, Any]]
+                     ) -> dict[int, JobReturn]:
     state = Singleton.get_state()
+    absolute_sweep_dirs(units)
     # On SLURM one job array for the whole sweep.
     with ex.batch() if options["cluster"] == "slurm" else contextlib.nullcontext():
         for unit in units:
@@ -165,9 +233,6 @@ def run_units(ex: Any, units: Sequence[Any], options: dict[str, Any],
             rets = [_failed(job, err) for job in unit.jobs]
         for job, ret in zip(unit.jobs, rets, strict=True):
             returns[job.idx] = ret
-    unused = Path(str(options["folder"]))  # the folder named with %j itself stays empty
-    if "%j" in unused.name and unused.is_dir() and not any(unused.iterdir()):
-        unused.rmdir()
     return returns
 
 
@@ -179,6 +244,13 @@ def check_ray(options: dict[str, Any]) -> None:
         if key not in ("init", "remote"):
             raise ConfigError(f"hydra.launcher.ray.{key}: unknown; the block has init (for "
                               "ray.init) and remote (for ray.remote)")
+    init = options.get("init") or {}
+    if init.get("address") is not None:
+        for key in ("num_cpus", "num_gpus", "resources", "object_store_memory"):
+            if init.get(key) is not None:
+                raise ConfigError(
+                    f"hydra.launcher.ray.init.{key}: must be null with init.address "
+                    f"({init['address']}): an existing cluster has its own")
     remote = options.get("remote") or {}
     if remote.get("max_retries", 0) != 0:
         raise ConfigError(
@@ -209,18 +281,24 @@ def run_units_ray(units: Sequence[Any], options: dict[str, Any],
     import ray
 
     check_ray(options)
-    init = dict(options.get("init") or {})
-    # As Hydra's Ray launcher: a small object store, enough for job returns.
-    init.setdefault("object_store_memory", 78643200)
+    init = {k: v for k, v in (options.get("init") or {}).items() if v is not None}
+    if "address" not in init:
+        # A new local cluster ("local": not one found through $RAY_ADDRESS or `ray start`),
+        # with a small object store as Hydra's Ray launcher gives it, enough for job returns.
+        init["address"] = "local"
+        init.setdefault("object_store_memory", 78643200)
     remote = {"max_retries": 0, **(options.get("remote") or {})}
+    # Each task's torch threads: its CPUs (Ray sets $OMP_NUM_THREADS only where unset).
+    threads = threads or max(1, int(remote.get("num_cpus") or 1))
     started = not ray.is_initialized()
     if started:
-        ray.init(**{k: v for k, v in init.items() if v is not None})
+        ray.init(**init)
+    refs: list[tuple[Any, Any]] = []
     try:
+        absolute_sweep_dirs(units)
         pop = ray.remote(**remote)(population_job)
         solo = ray.remote(**remote)(_ray_solo_job)
         state = Singleton.get_state()
-        refs = []
         for n, unit in enumerate(units):
             if unit.solo_reason is None:
                 ref = pop.remote(unit.jobs, impl, threads)
@@ -245,6 +323,11 @@ def run_units_ray(units: Sequence[Any], options: dict[str, Any],
             for job, ret in zip(unit.jobs, rets, strict=True):
                 returns[job.idx] = ret
         return returns
+    except BaseException:  # interrupted: no task goes on writing into the sweep
+        for _, ref in refs:
+            with contextlib.suppress(Exception):
+                ray.cancel(ref, force=True)
+        raise
     finally:
         if started:
             ray.shutdown()

@@ -7,11 +7,11 @@ defaults:
   - population
 
 backend: ray
-threads: 0              # Ray sets $OMP_NUM_THREADS to each task's num_cpus
+threads: 0              # each task's remote.num_cpus
 ray:
   init:
-    address: null         # null: start a local cluster (shut down when the sweep ends)
-    num_cpus: null        # a local cluster's cores: all of this machine's
+    address: null         # null: a new local cluster (shut down when the sweep ends); auto, ray://HOST:10001
+    num_cpus: null        # a new local cluster's cores (null: all); null with an address
     include_dashboard: false
   remote:
     num_cpus: 1           # each population's cores

@@ -10,7 +10,7 @@ defaults:
   - population
 
 backend: submitit
-threads: 0              # $OMP_NUM_THREADS where set, else the job's cores (cpus_per_task)
+threads: 0              # the job's cpus_per_task ($SLURM_CPUS_PER_TASK)
 submitit:
   cluster: slurm
   folder: ${hydra.sweep.dir}/.submitit/%j
