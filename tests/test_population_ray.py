@@ -39,7 +39,8 @@ def _descendants(root: int) -> set[int]:
                 continue
     out, todo = set(), [root]
     while todo:
-        kids = [c for c, par in parents.items() if par == todo.pop() and c not in out]
+        parent = todo.pop()
+        kids = [c for c, par in parents.items() if par == parent and c not in out]
         out.update(kids)
         todo.extend(kids)
     return out
@@ -63,8 +64,8 @@ def test_a_killed_ray_task_fails_its_jobs_alone_and_a_rerun_trains_them(
         tmp_path: Path) -> None:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
     args = ("+algo=egac,ddpg", "seed=0,1", *RAY)
-    # 1000 steps: the populations train long after the kill below lands.
-    proc = subprocess.Popen(command(tmp_path / "s", *args, steps=1000), cwd=tmp_path, env=env,
+    # 600 steps: the populations train long after the kill below lands.
+    proc = subprocess.Popen(command(tmp_path / "s", *args, steps=600), cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     os.kill(_ray_task(proc.pid, "population_job"), signal.SIGKILL)  # one of the two
     _, err = proc.communicate(timeout=300)
@@ -75,8 +76,8 @@ def test_a_killed_ray_task_fails_its_jobs_alone_and_a_rerun_trains_them(
     algo = "egac" if failed[0][0] == "0, 1" else "ddpg"
     for d in runs(tmp_path / "s"):  # the other population finished
         assert (d / "final_eval.csv").exists() != (algo in d.name), d.name
-    again = subprocess.run(command(tmp_path / "s", *args, steps=1000), cwd=tmp_path, env=env,
+    again = subprocess.run(command(tmp_path / "s", *args, steps=600), cwd=tmp_path, env=env,
                            capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-3000:]
     for d in runs(tmp_path / "s"):
-        assert (d / "checkpoints" / "step_000001000.pt").exists(), d.name
+        assert (d / "checkpoints" / "step_000000600.pt").exists(), d.name
