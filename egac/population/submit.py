@@ -20,7 +20,8 @@ The launcher waits for every job. A job that dies (killed, out of time, out of m
 fails its members' jobs with submitit's reason and the path of its log; the other jobs go
 on. Re-running the sweep into the same ``hydra.sweep.dir`` resumes every member that left
 checkpoints, as with the local backend (the plan is made again, in the launcher's process,
-before anything is submitted).
+before anything is submitted), and each population's job prepares its members again on its
+node, so that a job the cluster starts again resumes them too (:func:`population_job`).
 """
 
 from __future__ import annotations
