@@ -213,3 +213,13 @@ def test_a_failed_job_is_reported_by_its_exception(tmp_path: Path) -> None:
         job.result()
     assert (submit.why_failed(e.value)
             == "ValueError: invalid literal for int() with base 10: 'not a number'")
+
+
+@pytest.mark.parametrize(("backend", "module", "extra"),
+                         [("submitit", "submitit", "launchers"), ("ray", "ray", "ray")])
+def test_a_backend_without_its_package_says_what_to_install(
+        monkeypatch: pytest.MonkeyPatch, backend: str, module: str, extra: str) -> None:
+    monkeypatch.setitem(sys.modules, module, None)  # what `import` meets where it is absent
+    with pytest.raises(ConfigError, match=rf"hydra.launcher.backend: {backend} needs the "
+                                          rf"{module} package, .*pip install -e '\.\[{extra}\]'"):
+        PopulationLauncher(backend=backend)

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import importlib
 import logging
 import os
 import re
@@ -48,6 +49,20 @@ log = logging.getLogger("egac.population")
 CLUSTERS = ("local", "slurm", "debug")
 """submitit's executors: ``debug`` runs the jobs one after another in the launcher's own
 process (submitit's DebugExecutor), for stepping through with a debugger."""
+
+
+EXTRAS = {"submitit": ("submitit", "launchers"), "ray": ("ray", "ray")}
+"""Each cluster backend's module, and the egac extra that installs it."""
+
+
+def require(backend: str) -> None:
+    """Refuse ``backend`` where its package is not installed, naming the install."""
+    module, extra = EXTRAS[backend]
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        raise ConfigError(f"hydra.launcher.backend: {backend} needs the {module} package, "
+                          f"which is not installed: pip install -e '.[{extra}]'") from None
 
 
 def check_submitit(options: dict[str, Any]) -> None:

@@ -94,6 +94,10 @@ class PopulationLauncher(Launcher):
                 f"hydra.launcher.processes: {processes} workers on this machine, but "
                 f"backend={backend} runs every population as its own {backend} job; leave "
                 "processes at 1 (and give each job its cores in the backend's block)")
+        if backend != "processes":
+            from egac.population.submit import require
+
+            require(backend)
         if backend == "ray":
             from egac.population.submit import check_ray
 
