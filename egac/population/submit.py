@@ -33,7 +33,7 @@ import logging
 import os
 import re
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -176,6 +176,35 @@ def _failed(job: Any, err: BaseException) -> JobReturn:
     return _job_return(job, err, failed=True)
 
 
+def unit_label(unit: Any) -> str:
+    """``jobs 0, 1 as one population`` or ``job 2 solo (<why>)``, for the launcher's log."""
+    ids = ", ".join(str(j.idx) for j in unit.jobs)
+    if unit.solo_reason is None:
+        return f"jobs {ids} as one population"
+    return f"job {ids} solo ({unit.solo_reason})"
+
+
+def gather(submitted: Sequence[tuple[Any, Any]], wait: Callable[[Any], Any],
+           errors: type[BaseException] | tuple[type[BaseException], ...],
+           failure: Callable[[Any, BaseException], str]) -> dict[int, JobReturn]:
+    """Wait for every submitted ``(unit, handle)`` (``wait(handle)``: a population's list
+    of job returns, a solo job's one) and give each job's return by its index in the sweep;
+    a handle whose wait raises one of ``errors`` (the job died) fails its unit's jobs with
+    ``failure(handle, error)``, and the others go on."""
+    returns: dict[int, JobReturn] = {}
+    for unit, handle in submitted:
+        try:
+            result = wait(handle)
+            rets = result if unit.solo_reason is None else [result]
+        except errors as e:
+            err = RuntimeError(failure(handle, e))
+            log.error("jobs %s: %s", ", ".join(str(j.idx) for j in unit.jobs), err)
+            rets = [_failed(job, err) for job in unit.jobs]
+        for job, ret in zip(unit.jobs, rets, strict=True):
+            returns[job.idx] = ret
+    return returns
+
+
 def why_failed(e: BaseException) -> str:
     """One line for a submitted job's failure: the exception that ended it, or that its
     process died without a result."""
@@ -231,26 +260,12 @@ def _submit_and_wait(ex: Any, units: Sequence[Any], options: dict[str, Any],
                 sj = ex.submit(solo_job, hydra_context, task_function, unit.jobs[0].config,
                                state)
             submitted.append((unit, sj))
-    for n, (unit, sj) in enumerate(submitted):
-        what = ("as one population" if unit.solo_reason is None
-                else f"solo ({unit.solo_reason})")
-        log.info("unit %d/%d: job%s %s %s: submitit %s job %s, log %s", n + 1, len(units),
-                 "s" * (len(unit.jobs) > 1), ", ".join(str(j.idx) for j in unit.jobs),
-                 what, options["cluster"], sj.job_id, sj.paths.stderr)
-    returns: dict[int, JobReturn] = {}
-    for unit, sj in submitted:
-        try:
-            result = sj.result()
-            rets = result if unit.solo_reason is None else [result]
-        except Exception as e:  # the job died: its members fail, the others go on
-            err = RuntimeError(f"submitit job {sj.job_id} failed: {why_failed(e)}; its log: "
-                               f"{sj.paths.stderr}")
-            log.error("jobs %s: %s", ", ".join(str(j.idx) for j in unit.jobs), err)
-            rets = [_failed(job, err) for job in unit.jobs]
-        for job, ret in zip(unit.jobs, rets, strict=True):
-            returns[job.idx] = ret
-    return returns
-
+    for n, (unit, sj) in enumerate(submitted):  # job ids exist once the array is submitted
+        log.info("unit %d/%d: %s: submitit %s job %s, log %s", n + 1, len(units),
+                 unit_label(unit), options["cluster"], sj.job_id, sj.paths.stderr)
+    return gather(submitted, lambda sj: sj.result(), Exception,
+                  lambda sj, e: f"submitit job {sj.job_id} failed: {why_failed(e)}; its log: "
+                                f"{sj.paths.stderr}")
 
 
 # ---------------------------------------------------------------------------------- Ray
@@ -284,6 +299,12 @@ def _ray_solo_job(hydra_context: HydraContext, task_function: TaskFunction, conf
     Singleton.set_state(singleton_state)
     HydraConfig.instance().set_config(config)
     return solo_job(hydra_context, task_function, config, singleton_state)
+
+
+def _ray_failure(ref: Any, e: BaseException) -> str:
+    lines = [x.strip() for x in str(e).splitlines() if x.strip()]
+    return (f"Ray task {ref.task_id().hex()} failed: {type(e).__name__}: "
+            f"{lines[-1] if lines else ''}")
 
 
 def run_units_ray(units: Sequence[Any], options: dict[str, Any],
@@ -321,24 +342,9 @@ def run_units_ray(units: Sequence[Any], options: dict[str, Any],
             else:
                 ref = solo.remote(hydra_context, task_function, unit.jobs[0].config, state)
             refs.append((unit, ref))
-            log.info("unit %d/%d: job%s %s %s: Ray task %s", n + 1, len(units),
-                     "s" * (len(unit.jobs) > 1), ", ".join(str(j.idx) for j in unit.jobs),
-                     "as one population" if unit.solo_reason is None
-                     else f"solo ({unit.solo_reason})", ref.task_id().hex())
-        returns: dict[int, JobReturn] = {}
-        for unit, ref in refs:
-            try:
-                result = ray.get(ref)
-                rets = result if unit.solo_reason is None else [result]
-            except ray.exceptions.RayError as e:  # the task died: its members fail
-                lines = [x.strip() for x in str(e).splitlines() if x.strip()]
-                err = RuntimeError(f"Ray task {ref.task_id().hex()} failed: "
-                                   f"{type(e).__name__}: {lines[-1] if lines else ''}")
-                log.error("jobs %s: %s", ", ".join(str(j.idx) for j in unit.jobs), err)
-                rets = [_failed(job, err) for job in unit.jobs]
-            for job, ret in zip(unit.jobs, rets, strict=True):
-                returns[job.idx] = ret
-        return returns
+            log.info("unit %d/%d: %s: Ray task %s", n + 1, len(units), unit_label(unit),
+                     ref.task_id().hex())
+        return gather(refs, ray.get, ray.exceptions.RayError, _ray_failure)
     except BaseException:  # interrupted: no task goes on writing into the sweep
         for _, ref in refs:
             with contextlib.suppress(Exception):
