@@ -137,11 +137,11 @@ def test_hand_written_actor_gradients_equal_autograds(variant: str, guided: bool
 
 
 # --------------------------------------------------------------- TD3 and SAC: twin critics
-def _stacked_members(algo: str, variant: str):
+def _stacked_members(algo: str, variant: str, *extra: str):
     """A TD3 or SAC population of three members (distinct seeds and learning rates) with
     weights moved off their initial values."""
     cfgs = [compose_config([f"+algo={algo}", *SMALL, *VARIANTS[variant], f"seed={s}",
-                            f"algo.lr_critic={lr}"])
+                            f"algo.lr_critic={lr}", *extra])
             for s, lr in ((1, 1e-3), (2, 3e-4), (3, 1e-4))]
     pop = make_population_learner(cfgs, 9, 3, 0.05, torch.device("cpu"), "bmm")
     gen = torch.Generator().manual_seed(7)
@@ -158,8 +158,7 @@ def test_hand_written_twin_critic_gradients_equal_autograds_of_the_solo_loss(
         algo: str, variant: str, precision: str) -> None:
     """bf16: the products in bfloat16, as the stacked network runs them under autocast
     (:func:`egac.algos.functional.in_precision`, what the population ran before). The TD3
-    population uses these gradients; SAC's keeps autograd's (egac/population/stacked.py),
-    so its case checks the function's ``scale`` alone."""
+    population uses these gradients, and SAC's in bf16 (with ``scale`` ½)."""
     pop = _stacked_members(algo, variant)
     batch = _batch()
     y = -torch.rand(3, 16, generator=torch.Generator().manual_seed(3))
@@ -190,15 +189,20 @@ def test_hand_written_twin_critic_gradients_equal_autograds_of_the_solo_loss(
         _same_gradient(g, w, name)
 
 
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
 @pytest.mark.parametrize("guided", [True, False])
 def test_hand_written_td3_actor_gradients_equal_autograds_on_the_first_critic(
-        guided: bool) -> None:
+        guided: bool, precision: str) -> None:
+    """bf16: against autograd under autocast (what the population ran before), to bf16
+    rounding: the written-out actor takes tanh of its head's float32 output, where autocast
+    takes it in bfloat16 (DDPG's population does the same)."""
+    extra = [f"algo.precision={precision}"]
     if guided:  # Eg-TD3: the arc guide on TD3, member 2 past its cutoff
         cfgs = [compose_config(["+algo=td3", "algo.guide=arc", *SMALL, *VARIANTS["branches"],
-                                *m]) for m in MEMBERS]
+                                *extra, *m]) for m in MEMBERS]
         pop = make_population_learner(cfgs, 9, 3, 0.05, torch.device("cpu"), "bmm")
     else:
-        pop = _stacked_members("td3", "branches")
+        pop = _stacked_members("td3", "branches", *extra)
     batch = _batch()
     tin = pop.guide_inputs(batch, 10, [True] * 3) if guided else ()
     if guided:
@@ -210,31 +214,45 @@ def test_hand_written_td3_actor_gradients_equal_autograds_on_the_first_critic(
           if n.startswith("q1.")}
     q1_m = stacked_module(pop.bases[0].networks["critic"].q1, pop.k)
     obs = batch.obs
+    cpu = torch.device("cpu")
+    critic = in_precision(lambda o, a: functional_call(q1_m, q1, (o, a)), precision, cpu)
 
     def total(pa: list[Tensor]) -> tuple[Tensor, Tensor]:  # the code this replaced
-        a = functional_call(actor_m, dict(zip(names_a, pa, strict=True)), (obs,))
-        q = functional_call(q1_m, q1, (obs, pop.blended(obs, a, tin)))
+        actor = in_precision(lambda o: functional_call(
+            actor_m, dict(zip(names_a, pa, strict=True)), (o,)), precision, cpu)
+        q = critic(obs, pop.blended(obs, actor(obs), tin))
         losses = vmap(lambda q: td3.compute_loss_pi(scored(q), scored(q), obs))(q)
         return losses.sum(), losses.detach()
 
     want, (_, want_losses) = grad_and_value(total, has_aux=True)(list(pop.params["actor"]))
     transform = (lambda mu: pop.blended(obs, mu, tin)) if tin else None
     got, losses = backprop.actor_grads(pop._actor_spec, pop._critic_specs[0],
-                                       list(pop.params["actor"]), pc, obs, transform)
-    torch.testing.assert_close(losses, want_losses, rtol=0, atol=0)
+                                       list(pop.params["actor"]), pc, obs, transform,
+                                       pop.compute_dtype)
+    if precision == "fp32":
+        torch.testing.assert_close(losses, want_losses, rtol=0, atol=0)
+    else:
+        torch.testing.assert_close(losses, want_losses, rtol=1e-2, atol=1e-5)
     for name, g, w in zip(names_a, got, want, strict=True):
-        assert g.shape == w.shape and g.is_contiguous(), name
+        assert g.shape == w.shape and g.is_contiguous() and g.dtype == torch.float32, name
         assert w.abs().max() > 0, name
-        _same_gradient(g, w, name)
+        if precision == "fp32":
+            _same_gradient(g, w, name)
+        else:
+            # measured 2026-12-21 on the Zen 4: 0.05-0.5 % (bf16's unit roundoff: 0.4 %)
+            err = ((g - w).norm() / w.norm()).item()
+            assert err < 1e-2, (name, err)
 
 
-def test_only_fp32_td3_populations_write_their_gradients_out() -> None:
-    """Where the written-out gradients give the compiled update autograd's bits (TD3 in
-    fp32); SAC, and TD3 in bf16, keep autograd's (egac/population/stacked.py)."""
+def test_td3_populations_and_bf16_sac_ones_write_their_critic_gradients_out() -> None:
+    """TD3 in fp32 and bf16, SAC in bf16 (egac/population/stacked.py), in the compute
+    dtype of ``algo.precision``; SAC in fp32 keeps autograd's."""
     def pop(algo: str, *extra: str):
         cfgs = [compose_config([f"+algo={algo}", *SMALL, f"seed={s}", *extra]) for s in (1, 2)]
         return make_population_learner(cfgs, 9, 3, 0.05, torch.device("cpu"), "bmm")
 
-    assert pop("td3").written_out
-    assert not pop("td3", "algo.precision=bf16").written_out
+    assert pop("td3").written_out and pop("td3").compute_dtype == torch.float32
     assert not pop("sac").written_out
+    for algo in ("td3", "sac"):
+        bf16 = pop(algo, "algo.precision=bf16")
+        assert bf16.written_out and bf16.compute_dtype == torch.bfloat16

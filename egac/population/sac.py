@@ -7,13 +7,17 @@ checkpoint is its solo ``state_dict()``.
 
 The update of all members is :meth:`egac.algos.sac.SAC._update` in the same order — α step,
 critic step, actor step, Polyak step — over the stacked tensors: the soft TD target by the
-solo :func:`~egac.algos.sac.compute_q_target` (it broadcasts over the member axis), the
-solo losses (:func:`~egac.algos.sac.compute_loss_ent_coef`,
-:func:`~egac.algos.sac.compute_loss_q`, :func:`~egac.algos.sac.compute_loss_pi`) vmapped
-over the members. What stays per member in Python: the two reparameterisation draws of
-each update, ε for π(s) then ε' for a' ~ π(s'), from the member's generator in the solo
-order. Per-member scalars are ``(K,)`` tensors (``lr_actor``, ``lr_critic``,
-``lr_ent_coef``, ``gamma``, ``tau``, ``target_entropy``), and each member tunes its own α.
+solo :func:`~egac.algos.sac.compute_q_target` (it broadcasts over the member axis); the
+twin critics' gradients of the solo :func:`~egac.algos.sac.compute_loss_q`, written out in
+bf16 (egac/population/backprop.py, in the weights' own layout; egac/population/stacked.py
+says why not in fp32 and to what they equal autograd's), autograd's in fp32; the solo α
+and actor losses
+(:func:`~egac.algos.sac.compute_loss_ent_coef`, :func:`~egac.algos.sac.compute_loss_pi`)
+vmapped over the members and differentiated by autograd. What stays per member in
+Python: the two reparameterisation draws of each update, ε for π(s) then ε' for
+a' ~ π(s'), from the member's generator in the solo order. Per-member scalars are
+``(K,)`` tensors (``lr_actor``, ``lr_critic``, ``lr_ent_coef``, ``gamma``, ``tau``,
+``target_entropy``), and each member tunes its own α.
 """
 
 from __future__ import annotations
@@ -65,6 +69,8 @@ class PopulationSAC(StackedMembers):
     """
 
     ALGO = "sac"
+    CRITIC_LOSS_SCALE = 0.5  # compute_loss_q: ½ (MSE₁ + MSE₂)
+    WRITTEN_OUT_IN_FP32 = False  # its fp32 runs keep autograd's bits (stacked.py)
 
     def __init__(self, cfgs: Sequence[Config], obs_dim: int, act_dim: int,
                  action_bound: float, device: torch.device, impl: str = "bmm") -> None:

@@ -12,15 +12,23 @@ checkpoint state is its own ``state_dict()``, the solo format that ``resume=``
 and :func:`egac.evaluate.load_policy` load.
 
 The batched update runs the networks' own forward with every ``nn.Linear`` a batched
-product (:func:`~egac.population.learner.stacked_module`), and the solo losses vmapped over
-the members' network outputs (:func:`scored`), their sum differentiated (the members'
-gradients are independent) — but for TD3 in fp32, whose critic and actor gradients are
-written out (:func:`egac.population.backprop.twin_critic_grads`,
-:func:`egac.population.backprop.actor_grads`: autograd's bits, in the weights' own layout,
-which Adam reads at the speed of its arithmetic). Elsewhere they stay autograd's: written
-out the same way, SAC's compiled update (fp32) and TD3's in bf16 came out different in the
-last bits (Inductor fuses those graphs differently), so their runs would no longer be the
-ones recorded before. Adam and the Polyak step are masked: an inactive member — one warming
+product (:func:`~egac.population.learner.stacked_module`). TD3's gradients are written out
+(:func:`egac.population.backprop.twin_critic_grads`,
+:func:`egac.population.backprop.actor_grads`), and so are SAC's critic gradients in bf16:
+in the weights' own layout, which Adam reads at the speed of its arithmetic, where
+autograd's are transposed views. In fp32 they are autograd's bits on the same stacked
+forward (on the Xeon this was built on; to the last bits elsewhere,
+tests/test_population_backprop.py); in bf16 the critic's are autograd's under autocast, the
+actor's to bf16 rounding (its tanh takes the head's float32 output, as DDPG's does).
+Elsewhere the gradients are autograd's: the solo losses vmapped over the members' network
+outputs (:func:`scored`), their sum differentiated (the members' gradients are
+independent). Compiled, Inductor fuses the written-out graphs differently from autograd's,
+so a compiled run parts from the autograd version's in the last bits within its first
+episodes; SAC in fp32 keeps autograd's, so that its compiled runs stay those recorded
+before (written out it measured ~11% faster per update; benchmarks/RESULTS.md, "SAC and TD3
+bf16 populations with written-out gradients").
+
+Adam and the Polyak step are masked: an inactive member — one warming
 up to its own ``learning_starts``, or frozen after a failure — draws nothing, and its
 parameters, targets, Adam moments and step counts are left exactly as they were
 (``torch.where`` over the ``(K,)`` mask, so that a NaN member's gradients cannot leak in).
@@ -91,10 +99,12 @@ class StackedMembers:
 
     ALGO: ClassVar[str]
     CRITIC_LOSS_SCALE: ClassVar[float | None] = None
-    """Where set, the solo twin-critic loss is ``scale`` · (MSE₁ + MSE₂) and, in fp32, the
-    critic step's gradients are written out for it
+    """Where set, the solo twin-critic loss is ``scale`` · (MSE₁ + MSE₂) and the critic
+    step's gradients are written out for it
     (:func:`egac.population.backprop.twin_critic_grads`); None: autograd differentiates
     the solo loss (:meth:`critic_step`)."""
+    WRITTEN_OUT_IN_FP32: ClassVar[bool] = True
+    """Whether fp32 members write the critic's gradients out too (else only bf16 ones)."""
 
     def __init__(self, cfgs: Sequence[Config], obs_dim: int, act_dim: int,
                  action_bound: float, device: torch.device, impl: str = "bmm") -> None:
@@ -149,8 +159,11 @@ class StackedMembers:
         (:class:`~egac.algos.guided.GuideBlend`; None without the arc guide)."""
         self.mask = MaskCache(self.device)
         """Members' ``active`` as a ``(K,)`` device mask, None when all are."""
-        self.written_out = self.CRITIC_LOSS_SCALE is not None and self.precision == "fp32"
-        """Whether the update's gradients are written out (module doc): TD3 in fp32."""
+        self.written_out = self.CRITIC_LOSS_SCALE is not None and (
+            self.WRITTEN_OUT_IN_FP32 or self.precision == "bf16")
+        """Whether the twin critics' gradients are written out (module doc)."""
+        self.compute_dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
+        """The products' dtype in the written-out gradients (``algo.precision``)."""
         if self.written_out:
             twin = first.networks["critic"]
             if not isinstance(twin, TwinCritic):
@@ -221,7 +234,7 @@ class StackedMembers:
         """One Adam step of the active members' twin critics on the solo loss
         ``loss_q(critic, batch, y)`` (TD3's or SAC's ``compute_loss_q``) to the TD target
         ``q_target`` ``(K, B)``; returns the ``(K,)`` losses. Where :attr:`written_out`
-        (TD3 in fp32), the gradients of that loss are written out
+        (TD3's and SAC's), the gradients of that loss are written out
         (:func:`egac.population.backprop.twin_critic_grads`); elsewhere autograd
         differentiates ``loss_q`` vmapped over the members' values from the stacked
         critic."""
@@ -230,7 +243,7 @@ class StackedMembers:
             assert self.CRITIC_LOSS_SCALE is not None
             grads, losses = backprop.twin_critic_grads(
                 self._critic_specs, pc, batch.obs, batch.action, q_target,
-                self.CRITIC_LOSS_SCALE)
+                self.CRITIC_LOSS_SCALE, self.compute_dtype)
             self.adam("critic", grads, mask)
             return losses
 

@@ -8,9 +8,9 @@ exploration noise from its own generator) and a member's checkpoint is its solo
 The update of all members is :meth:`egac.algos.td3.TD3._update` over the stacked tensors:
 the TD target by the solo :func:`~egac.algos.td3.compute_q_target` (it broadcasts over the
 member axis); the gradients of the solo losses (:func:`~egac.algos.td3.compute_loss_q` on
-the twin critics, :func:`~egac.algos.td3.compute_loss_pi` on the first) in fp32 written out
-by egac/population/backprop.py, bit for bit autograd's, in the weights' own layout; in bf16
-autograd's of the losses vmapped over the members (egac/population/stacked.py says why).
+the twin critics, :func:`~egac.algos.td3.compute_loss_pi` on the first) written out by
+egac/population/backprop.py, in the weights' own layout (egac/population/stacked.py says to
+what they equal autograd's, in fp32 and bf16).
 What stays per member in Python: the target smoothing draw from the member's generator,
 and the delayed step — member k's actor and targets step on its own updates
 ``policy_delay``, 2·``policy_delay``, … (the delay is shared, but members that started
@@ -25,14 +25,13 @@ from typing import Any
 
 import torch
 from torch import Tensor
-from torch.func import functional_call, grad_and_value, vmap
 
-from egac.algos.functional import Step, in_precision
-from egac.algos.td3 import TD3, compute_loss_pi, compute_loss_q, compute_q_target
+from egac.algos.functional import Step
+from egac.algos.td3 import TD3, compute_loss_q, compute_q_target
 from egac.buffer import Batch
 from egac.config import Config
 from egac.population import backprop
-from egac.population.stacked import StackedMembers, scored
+from egac.population.stacked import StackedMembers
 
 
 class PopulationTD3(StackedMembers):
@@ -66,29 +65,13 @@ class PopulationTD3(StackedMembers):
     def _actor_grads(self, obs: Tensor, tin: tuple[Tensor, ...]
                      ) -> tuple[list[Tensor], Tensor]:
         """∇ of Eq. 8-9 on the first critic as it is after its step (Fujimoto et al.),
-        through the blend where the guide is on, and the ``(K,)`` losses: written out
-        (backprop.py) where :attr:`written_out`, else autograd of the solo
-        :func:`~egac.algos.td3.compute_loss_pi` vmapped over the members."""
+        through the blend where the guide is on, and the ``(K,)`` losses, written out
+        (:func:`egac.population.backprop.actor_grads`)."""
         pa = [p.detach() for p in self.params["actor"]]
         pc = [p.detach() for p in self.params["critic"]]
-        if self.written_out:
-            transform = (lambda mu: self.blended(obs, mu, tin)) if tin else None
-            return backprop.actor_grads(self._actor_spec, self._critic_specs[0], pa, pc, obs,
-                                        transform)
-        names = self.param_names["critic"]
-        q1 = {n.removeprefix("q1."): p for n, p in zip(names, pc, strict=True)
-              if n.startswith("q1.")}
-        module = self.stacked["critic"].q1
-        critic = in_precision(lambda obs, action: functional_call(module, q1, (obs, action)),
-                              self.precision, self.device)
-
-        def actor_total(pa: list[Tensor]) -> tuple[Tensor, Tensor]:
-            q = critic(obs, self.blended(obs, self.network("actor", pa)(obs), tin))
-            losses = vmap(lambda q: compute_loss_pi(scored(q), scored(q), obs))(q)
-            return losses.sum(), losses.detach()
-
-        grads, (_, loss_pi) = grad_and_value(actor_total, has_aux=True)(pa)
-        return grads, loss_pi
+        transform = (lambda mu: self.blended(obs, mu, tin)) if tin else None
+        return backprop.actor_grads(self._actor_spec, self._critic_specs[0], pa, pc, obs,
+                                    transform, self.compute_dtype)
 
     def _update(self, actor_step: bool, obs: Tensor, action: Tensor, reward: Tensor,
                 next_obs: Tensor, terminated: Tensor, smoothing: Tensor | None,
