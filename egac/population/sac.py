@@ -11,9 +11,9 @@ solo :func:`~egac.algos.sac.compute_q_target` (it broadcasts over the member axi
 twin critics' gradients of the solo :func:`~egac.algos.sac.compute_loss_q`, written out in
 bf16 (egac/population/backprop.py, in the weights' own layout; egac/population/stacked.py
 says why not in fp32 and to what they equal autograd's), autograd's in fp32; the solo α
-and actor losses
-(:func:`~egac.algos.sac.compute_loss_ent_coef`, :func:`~egac.algos.sac.compute_loss_pi`)
-vmapped over the members and differentiated by autograd. What stays per member in
+and actor losses (:func:`~egac.algos.sac.compute_loss_ent_coef`,
+:func:`~egac.algos.sac.compute_loss_pi`) vmapped over the members and differentiated by
+autograd. What stays per member in
 Python: the two reparameterisation draws of each update, ε for π(s) then ε' for
 a' ~ π(s'), from the member's generator in the solo order. Per-member scalars are
 ``(K,)`` tensors (``lr_actor``, ``lr_critic``, ``lr_ent_coef``, ``gamma``, ``tau``,

@@ -234,7 +234,7 @@ class StackedMembers:
         """One Adam step of the active members' twin critics on the solo loss
         ``loss_q(critic, batch, y)`` (TD3's or SAC's ``compute_loss_q``) to the TD target
         ``q_target`` ``(K, B)``; returns the ``(K,)`` losses. Where :attr:`written_out`
-        (TD3's and SAC's), the gradients of that loss are written out
+        (TD3's; SAC's in bf16), the gradients of that loss are written out
         (:func:`egac.population.backprop.twin_critic_grads`); elsewhere autograd
         differentiates ``loss_q`` vmapped over the members' values from the stacked
         critic."""
