@@ -142,11 +142,13 @@ def main(cfg: DictConfig) -> float | None:
 
 def cli() -> None:
     """``python -m egac.train``: :func:`main`, with Hydra's own errors about the command
-    line as one line naming the key, exit status 2 (:func:`one_line_hydra_errors`)."""
-    one_line_hydra_errors(main)
+    line as one line naming the key, exit status 2, and a multirun job's refusal or
+    divergence as the one line a solo run prints (:func:`one_line_hydra_errors`)."""
+    one_line_hydra_errors(main, (*_REFUSALS, NonFiniteError))
 
 
-def one_line_hydra_errors(hydra_main: Callable[[], Any]) -> None:
+def one_line_hydra_errors(hydra_main: Callable[[], Any],
+                          job_errors: tuple[type[BaseException], ...] = ()) -> None:
     """Call a ``@hydra.main`` function with Hydra's own errors about the command line (a
     wrong type, an unknown key, a missing group option, a bad override) as one line naming
     the key on stderr and exit status 2, like egac's own checks, before any run dir exists.
@@ -156,6 +158,12 @@ def one_line_hydra_errors(hydra_main: Callable[[], Any]) -> None:
     inside ``run_and_report`` of ``hydra._internal.utils`` (Hydra 1.3), which prints several
     lines and exits 1. That function is swapped, for this call only, for one that turns the
     composition errors into the one line and leaves everything else to Hydra's report.
+
+    ``job_errors``: exceptions that a multirun's job raised, which Hydra's sweeper raises
+    again once the jobs have run (after logging "Error executing job with overrides: …"),
+    printed as their one line too — a :class:`~egac.checks.ConfigError` with exit status 2,
+    the others 1 — instead of a traceback through Hydra's internals. The other jobs'
+    results are already written by then.
     """
     report = hydra_utils.run_and_report
 
@@ -169,6 +177,12 @@ def one_line_hydra_errors(hydra_main: Callable[[], Any]) -> None:
                 print(composition_error(e), file=sys.stderr)
                 # SystemExit passes through run_and_report, which catches Exception.
                 sys.exit(2)
+            except job_errors as e:
+                if os.environ.get("HYDRA_FULL_ERROR") == "1":
+                    raise
+                print(f"{e} (a job of this multirun; the log above names its overrides)",
+                      file=sys.stderr)
+                sys.exit(2 if isinstance(e, ConfigError) else 1)
 
         return report(composing)
 

@@ -84,7 +84,7 @@ def test_a_mixed_sweep_splits_into_one_population_per_algo_side_by_side(
 def test_a_job_that_cannot_start_fails_alone(tmp_path: Path) -> None:
     proc = sweep(tmp_path, "bad", "+algo=egac", "algo.arc.eta_cap=0.3,2.0", "seed=0,1",
                  "hydra/launcher=population")
-    assert proc.returncode != 0
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr  # as a solo refusal
     assert "algo.arc.eta_cap: must be in [0, 1], got 2.0" in proc.stderr
     good = [p for p in (tmp_path / "bad").iterdir() if "eta_cap=0.3" in p.name]
     assert len(good) == 2

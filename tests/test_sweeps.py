@@ -75,8 +75,12 @@ def test_a_crashing_job_is_reported_and_the_others_keep_their_results(tmp_path: 
     # eta_cap=2.0 is out of range: that job fails at validation, the other one trains.
     proc = sweep(tmp_path, "+algo=egac", "algo.arc.eta_cap=0.3,2.0", "hydra/launcher=local",
                  "hydra.launcher.n_jobs=2")
-    assert proc.returncode != 0
+    # The failed job's refusal ends the sweep as a solo run's does: its one line and
+    # exit status 2, after Hydra's line naming the job's overrides, no traceback.
+    assert proc.returncode == 2
     assert "algo.arc.eta_cap: must be in [0, 1], got 2.0" in proc.stderr
+    assert "Error executing job with overrides: ['+algo=egac', 'algo.arc.eta_cap=2.0'" in (
+        proc.stderr) and "Traceback" not in proc.stderr
     dirs = run_dirs(tmp_path)
     good = next(r for n, r in dirs.items() if "eta_cap=0.3" in n)
     assert hparams(good)["algo.arc.eta_cap"] == pytest.approx(0.3)
