@@ -85,6 +85,12 @@ def bias_corrections(lr: float | Tensor, step: Tensor, betas: tuple[float, float
             realized((1.0 - b2 ** t64).sqrt().to(dtype)))
 
 
+def compute_dtype(precision: str) -> torch.dtype:
+    """The dtype the matrix products of ``precision`` run in: bfloat16 for ``bf16``,
+    float32 for ``fp32`` (parameters, optimiser state and losses stay float32 in both)."""
+    return torch.bfloat16 if _checked(precision) == "bf16" else torch.float32
+
+
 def autocast(precision: str, device: torch.device | str
              ) -> contextlib.AbstractContextManager[Any]:
     """The context in which a network call of the update computes in ``precision``.
@@ -97,7 +103,8 @@ def autocast(precision: str, device: torch.device | str
     """
     if _checked(precision) == "fp32":
         return contextlib.nullcontext()
-    return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)
+    return torch.autocast(device_type=torch.device(device).type,
+                          dtype=compute_dtype(precision))
 
 
 def in_precision(fn: Fn, precision: str, device: torch.device | str) -> Fn:

@@ -61,7 +61,7 @@ from torch.func import functional_call, grad_and_value, vmap
 from torch.utils._pytree import tree_map
 
 from egac.algos.ddpg import DDPG
-from egac.algos.functional import Step, bias_corrections, in_precision
+from egac.algos.functional import Step, bias_corrections, compute_dtype, in_precision
 from egac.algos.guide import joint_blend
 from egac.algos.guided import ArcGuide, Guided
 from egac.algos.td3 import compute_loss_pi, compute_loss_q, compute_q_target
@@ -260,7 +260,7 @@ class PopulationLearner:
             self.stacked_targets = {n: stacked_module(m, k) for n, m in self.target_nets.items()}
             self._actor_spec = backprop.ActorSpec.of(first.actor, self.param_names["actor"])
             self._critic_spec = backprop.CriticSpec.of(first.critic, self.param_names["critic"])
-            self._dt = torch.bfloat16 if self.precision == "bf16" else torch.float32
+            self._dt = compute_dtype(self.precision)
         self.lr_host = {"actor": [c.algo.lr_actor for c in cfgs],
                         "critic": [c.algo.lr_critic for c in cfgs]}
         self.tau_host = [c.algo.tau for c in cfgs]

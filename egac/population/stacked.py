@@ -50,7 +50,7 @@ from torch.func import functional_call, grad_and_value, vmap
 from torch.utils._pytree import tree_map
 
 from egac.algos.base import OffPolicyLearner
-from egac.algos.functional import Adam, in_precision
+from egac.algos.functional import Adam, compute_dtype, in_precision
 from egac.algos.guided import Guided
 from egac.buffer import Batch
 from egac.checks import ConfigError
@@ -162,7 +162,7 @@ class StackedMembers:
         self.written_out = self.CRITIC_LOSS_SCALE is not None and (
             self.WRITTEN_OUT_IN_FP32 or self.precision == "bf16")
         """Whether the twin critics' gradients are written out (module doc)."""
-        self.compute_dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
+        self.compute_dtype = compute_dtype(self.precision)
         """The products' dtype in the written-out gradients (``algo.precision``)."""
         if self.written_out:
             twin = first.networks["critic"]

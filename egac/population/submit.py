@@ -133,17 +133,15 @@ def population_job(jobs: list[Any], impl: str, threads: int) -> list[JobReturn]:
     (requeued after a preemption or a node failure) resumes its members from the
     checkpoints its first run left instead of starting over them; a member that cannot
     start fails alone."""
-    from egac.population.sweep import Unit, _console_logging, _job_return, prepare, train_unit
+    from egac.population.sweep import Unit, _console_logging, prepare, train_unit
 
     _console_logging(jobs[0].config)
     for job in jobs:
         job.error = None
         prepare(job)
     ok = [job for job in jobs if job.error is None]
-    rets = {id(job): ret for job, ret in zip(
-        ok, train_unit(Unit(ok), impl, node_threads(threads)) if ok else [], strict=True)}
-    return [rets[id(job)] if job.error is None else _job_return(job, job.error, failed=True)
-            for job in jobs]
+    trained = iter(train_unit(Unit(ok), impl, node_threads(threads)) if ok else [])
+    return [next(trained) if job.error is None else _failed(job, job.error) for job in jobs]
 
 
 def solo_job(hydra_context: HydraContext, task_function: TaskFunction, config: Any,
