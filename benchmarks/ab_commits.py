@@ -1,0 +1,280 @@
+"""Same seeds, two versions of the code: does a change leave learning as it was?
+
+The guide's rule: a change that should not change learning must show the same numbers as
+before, and where it changes rounding (a compiled graph fused differently, products in
+another order) the runs part after a few episodes, so the proof is statistical. This
+script trains the same runs twice, once with the code of ``--before`` (a git commit,
+checked out into a temporary ``git worktree``) and once with ``--after`` (the working
+tree, uncommitted changes included, unless a commit is named), the two side by side, one
+process per core (``--one-at-a-time`` for one after the other), and reports:
+
+- per seed, whether the two runs' episodes are equal (returns, lengths and successes) and
+  the first episode where they part;
+- the steps until a group of 4 episodes first averages a return ≥ ``--threshold``
+  (RESULTS.md's "learned") and the mean return of the final 10% of the budget, after /
+  before as a ratio of IQMs over the seeds with a 95% stratified-bootstrap interval
+  (``egac.analysis.ratio``), which should contain 1;
+- each side's wall time, and its time in training alone (imports and set-up excluded).
+
+Every run trains with ``--overrides`` on top of ``+algo=<algo>``, ``seed=<s>`` and
+``train.total_steps=<steps>``; ``--launcher population`` trains the seeds as one population
+(``egac.population.trainer.train_population``, the population launcher's computation),
+``--launcher solo`` one ``egac.train.run`` after another. Prints a table; ``--json`` writes
+it (paths relative to the repository).
+
+    python benchmarks/ab_commits.py --before 8034218 --algo td3 --seeds 10 --steps 5000 \
+        --overrides "algo.precision=bf16 env.compile=true" --out runs/ab_td3_bf16 \
+        [--after HEAD] [--launcher population|solo] [--json benchmarks/results_ab.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+SIDES = ("before", "after")
+EPISODE_COLUMNS = ("return", "length", "success")
+"""What "the same episodes" compares (not the wall times)."""
+
+
+def git(repo: Path, *args: str) -> str:
+    out = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True)
+    if out.returncode:
+        raise SystemExit(f"git {' '.join(args)}: {out.stderr.strip() or 'failed'}")
+    return out.stdout.strip()
+
+
+def checkout(repo: Path, ref: str, where: Path) -> str:
+    """``ref``'s code (of the git repository ``repo``) in a detached ``git worktree`` at
+    ``where``; returns its short hash.
+
+    The package's configs live at the top level (``conf/``) and reach Python as
+    ``egac.conf`` through the install's package-dir mapping; a checkout put first on
+    ``sys.path`` finds them through an ``egac/conf -> ../conf`` link instead.
+    """
+    try:
+        sha = git(repo, "rev-parse", "--verify", "--quiet", f"{ref}^{{commit}}")
+    except SystemExit:
+        raise SystemExit(f"{ref!r}: not a commit of {repo}") from None
+    if where.exists():
+        raise SystemExit(f"{where}: exists; remove it (git worktree remove --force {where})")
+    git(repo, "worktree", "add", "--detach", "--quiet", str(where), sha)
+    link = where / "egac" / "conf"
+    if not link.exists():
+        link.symlink_to(Path("..") / "conf")
+    return git(repo, "rev-parse", "--short", sha)
+
+
+def use_code(code: Path) -> None:
+    """Import ``egac`` from ``code`` in this interpreter instead of the installed package:
+    the editable install's finder would otherwise win over ``sys.path``."""
+    sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in repr(f).lower()]
+    sys.path.insert(0, str(code))
+    for name in [m for m in sys.modules if m == "egac" or m.startswith("egac.")]:
+        del sys.modules[name]
+
+
+def overrides_for(args: argparse.Namespace, seed: int) -> list[str]:
+    return [f"+algo={args.algo}", f"seed={seed}", f"train.total_steps={args.steps}",
+            "train.progress_bar=false", "threads=1", *args.overrides]
+
+
+def child(args: argparse.Namespace) -> None:
+    """One side's runs, in this interpreter, into ``--out/<side>/seed=<s>``."""
+    if args.code:
+        use_code(Path(args.code))
+    import egac
+
+    print(f"[{args.child}] egac from {Path(egac.__file__).parent}", flush=True)
+    import torch
+
+    torch.set_num_threads(1)
+    out = Path(args.out) / args.child
+    dirs = [out / f"seed={s}" for s in range(args.seeds)]
+    t = time.perf_counter()
+    if args.launcher == "population":
+        from egac.compose import compose_config
+        from egac.population.trainer import train_population
+
+        cfgs = [compose_config(overrides_for(args, s)) for s in range(args.seeds)]
+        failed = [r for r in train_population(cfgs, dirs) if isinstance(r, Exception)]
+        if failed:
+            raise SystemExit(f"[{args.child}] " + "; ".join(map(str, failed)))
+    else:
+        from egac.compose import compose
+        from egac.train import run
+
+        for s, d in enumerate(dirs):
+            run(compose(overrides_for(args, s)), d)
+    (out / "wall_s.txt").write_text(f"{time.perf_counter() - t:.1f}\n")
+
+
+def same_episodes(a: Path, b: Path) -> dict[str, Any]:
+    """Whether two runs' ``episodes.csv`` agree in :data:`EPISODE_COLUMNS`, and where not,
+    the first episode (0-based row) that differs."""
+    import pandas as pd
+
+    ea, eb = pd.read_csv(a / "episodes.csv"), pd.read_csv(b / "episodes.csv")
+    n = min(len(ea), len(eb))
+    cols = list(EPISODE_COLUMNS)
+    differs = (ea[cols].iloc[:n].to_numpy() != eb[cols].iloc[:n].to_numpy()).any(axis=1)
+    first = int(differs.argmax()) if differs.any() else (n if len(ea) != len(eb) else None)
+    return {"episodes": [len(ea), len(eb)], "same": first is None, "first_differing": first}
+
+
+def analyse(out: Path, seeds: int, threshold: float) -> dict[str, Any]:
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import pandas as pd
+    from bench_sweep import run_table
+
+    from egac import analysis
+
+    per_run = pd.concat([run_table(analysis.load(out / side), threshold).assign(algo=side)
+                         for side in SIDES], ignore_index=True)
+    record: dict[str, Any] = {
+        "per_seed": {f"seed={s}": same_episodes(out / "before" / f"seed={s}",
+                                                out / "after" / f"seed={s}")
+                     for s in range(seeds)},
+        "ratio_after_before": {v: analysis.ratio(per_run, "after", "before", v)
+                               for v in ("steps", "final_return")},
+        "iqm": {side: {v: float(analysis.iqm(per_run[per_run.algo == side][v].to_numpy(float)))
+                       for v in ("steps", "final_return")} for side in SIDES},
+        "per_run": per_run.drop(columns=["path"], errors="ignore").to_dict("records"),
+    }
+    return record
+
+
+def print_table(record: dict[str, Any]) -> None:
+    same = [k for k, v in record["per_seed"].items() if v["same"]]
+    parted = {k: v["first_differing"] for k, v in record["per_seed"].items() if not v["same"]}
+    print(f"\nbefore {record['before']} | after {record['after']} | {record['launcher']}, "
+          f"{record['seeds']} seeds, N = {record['steps']}, {' '.join(record['overrides'])}")
+    print(f"same episodes: {len(same)}/{record['seeds']} seeds"
+          + (f"; the others part at episode {parted}" if parted else ""))
+    print(f"{'measure':<14}{'before (IQM)':>14}{'after (IQM)':>14}{'after/before':>14}"
+          f"{'95% interval':>20}")
+    for v, r in record["ratio_after_before"].items():
+        interval = f"[{r['ci_low']:.3f}, {r['ci_high']:.3f}]"
+        print(f"{v:<14}{record['iqm']['before'][v]:>14.4g}{record['iqm']['after'][v]:>14.4g}"
+              f"{r['ratio']:>14.3f}{interval:>20}")
+    steps = record["ratio_after_before"]["steps"]
+    print(f"censored (never reached the threshold): before {steps['censored_denominator']}, "
+          f"after {steps['censored_numerator']} of {record['seeds']}")
+    print("wall time (training only): " + ", ".join(
+        f"{s} {record['wall_s'][s]:.0f} s ({record['train_s'][s]:.0f} s)" for s in SIDES))
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any] | None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--before", help="the commit (any git ref) whose runs are the baseline")
+    p.add_argument("--after", default=None,
+                   help="a commit to compare; default: the working tree as it is")
+    p.add_argument("--algo", default="egac")
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--steps", type=int, default=5000)
+    p.add_argument("--overrides", type=shlex.split, default=[],
+                   help="overrides for every run of both sides, e.g. 'algo.precision=bf16'")
+    p.add_argument("--launcher", choices=("population", "solo"), default="population")
+    p.add_argument("--threshold", type=float, default=-8.49,
+                   help="the return 'learned' means (RESULTS.md: -8.49 at the paper's "
+                        "settings)")
+    p.add_argument("--out", type=Path, default=Path("runs/ab_commits"))
+    p.add_argument("--one-at-a-time", action="store_true",
+                   help="train the sides one after the other instead of side by side")
+    p.add_argument("--keep-checkouts", action="store_true")
+    p.add_argument("--repo", type=Path, default=ROOT,
+                   help="the git repository the commits are of (default: this script's)")
+    p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--child", choices=SIDES, help=argparse.SUPPRESS)
+    p.add_argument("--code", default="", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.child:
+        child(args)
+        return None
+    if not args.before:
+        p.error("--before: which commit's runs are the baseline (e.g. --before HEAD~1)")
+    if args.seeds < 1 or args.steps < 1:
+        p.error("--seeds and --steps: at least 1")
+    out = args.out.resolve()
+    if any((out / side).exists() for side in SIDES):
+        raise SystemExit(f"--out {args.out}: holds runs already ({', '.join(SIDES)}); "
+                         "choose another --out or move it aside")
+    out.mkdir(parents=True, exist_ok=True)
+    checkouts = out / "checkouts"
+    code = {"before": checkouts / "before", "after": checkouts / "after"}
+    repo = args.repo.resolve()
+    label = {"before": checkout(repo, args.before, code["before"])}
+    if args.after:
+        label["after"] = checkout(repo, args.after, code["after"])
+    elif repo != ROOT:
+        p.error("--after: name a commit of --repo (the working tree is this script's)")
+    else:
+        dirty = git(repo, "status", "--porcelain", "--", "egac", "conf")
+        label["after"] = git(repo, "rev-parse", "--short", "HEAD") + (
+            "+changes" if dirty else "")
+        code["after"] = None
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    procs: dict[str, subprocess.Popen] = {}
+    started: dict[str, float] = {}
+    wall: dict[str, float] = {}
+    try:
+        for side in SIDES:
+            cmd = [sys.executable, __file__, "--child", side, "--code", str(code[side] or ""),
+                   "--algo", args.algo, "--seeds", str(args.seeds), "--steps",
+                   str(args.steps), "--launcher", args.launcher, "--out", str(out),
+                   "--overrides", shlex.join(args.overrides)]
+            started[side] = time.perf_counter()
+            procs[side] = subprocess.Popen(cmd, env=env, cwd=ROOT)
+            if args.one_at_a_time:
+                procs[side].wait()
+                wall[side] = time.perf_counter() - started[side]
+        while len(wall) < len(procs):
+            for side, proc in procs.items():
+                if side not in wall and proc.poll() is not None:
+                    wall[side] = time.perf_counter() - started[side]
+            time.sleep(0.2)
+        failed = [s for s, proc in procs.items() if proc.returncode]
+        if failed:
+            raise SystemExit(f"the {' and '.join(failed)} side failed (its message above); "
+                             f"its runs are in {args.out}")
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+        if not args.keep_checkouts:
+            for c in code.values():
+                if c is not None and c.exists():
+                    git(repo, "worktree", "remove", "--force", str(c))
+            if checkouts.exists() and not any(checkouts.iterdir()):
+                checkouts.rmdir()
+    from egac import provenance
+
+    record = {
+        "command": "python benchmarks/ab_commits.py " + shlex.join(
+            argv if argv is not None else sys.argv[1:]),
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "before": label["before"], "after": label["after"], "algo": args.algo,
+        "launcher": args.launcher, "seeds": args.seeds, "steps": args.steps,
+        "overrides": args.overrides, "threshold": args.threshold,
+        "out": provenance.relative_path(out),
+        "side_by_side": not args.one_at_a_time, "wall_s": wall,
+        "train_s": {side: float((out / side / "wall_s.txt").read_text()) for side in SIDES},
+        "machine": provenance.machine_summary(),
+    }
+    record.update(analyse(out, args.seeds, args.threshold))
+    print_table(record)
+    if args.json:
+        args.json.write_text(json.dumps(record, indent=1, default=str) + "\n")
+    return record
+
+
+if __name__ == "__main__":
+    main()

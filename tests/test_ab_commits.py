@@ -1,0 +1,77 @@
+"""benchmarks/ab_commits.py: the same seeds trained by two commits' code, compared."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import BENCHMARKS
+
+ROOT = BENCHMARKS.parent
+TINY = ("device=cpu train.log_interval=50 train.checkpoint_interval=0 "
+        "env.max_episode_steps=40 env.num_envs=2 algo.actor_hidden=[32,32] "
+        "algo.critic_state_hidden=[32] algo.critic_action_hidden=[32] "
+        "algo.critic_joint_hidden=[32] algo.batch_size=32 algo.learning_starts=64 "
+        "algo.buffer_size=1000 algo.compile=false train.final_eval_episodes=4")
+
+pytestmark = pytest.mark.skipif(not (ROOT / ".git").exists(), reason="not a git checkout")
+
+
+@pytest.fixture(scope="module")
+def repo(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A clone of this repository's HEAD with one commit on top that changes DDPG's
+    learning (γ 0.99 -> 0.9 in its config group)."""
+    clone = tmp_path_factory.mktemp("ab") / "repo"
+    subprocess.run(["git", "clone", "--quiet", "--shared", str(ROOT), str(clone)], check=True)
+    conf = clone / "conf" / "algo" / "ddpg.yaml"
+    conf.write_text(conf.read_text() + "gamma: 0.9\n")
+    subprocess.run(["git", "-C", str(clone), "-c", "user.name=t", "-c", "user.email=t@t",
+                    "commit", "--quiet", "-am", "gamma 0.9"], check=True)
+    return clone
+
+
+def ab(repo: Path, out: Path, before: str, after: str, launcher: str) -> dict:
+    cmd = [sys.executable, str(BENCHMARKS / "ab_commits.py"), "--repo", str(repo),
+           "--before", before, "--after", after, "--algo", "ddpg", "--seeds", "2",
+           "--steps", "240", "--launcher", launcher, "--overrides", TINY,
+           "--out", str(out), "--json", str(out / "ab.json")]
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "same episodes:" in done.stdout
+    return json.loads((out / "ab.json").read_text())
+
+
+def test_one_commit_against_itself_trains_the_same_episodes(repo: Path, tmp_path: Path
+                                                            ) -> None:
+    rec = ab(repo, tmp_path / "ab", "HEAD~1", "HEAD~1", "population")
+    assert rec["before"] == rec["after"]
+    assert all(v["same"] and v["episodes"][0] > 5 for v in rec["per_seed"].values())
+    assert rec["ratio_after_before"]["final_return"]["ratio"] == pytest.approx(1.0)
+    assert set(rec["wall_s"]) == {"before", "after"}
+    # The checkouts are gone; the git repository forgot them.
+    assert not (tmp_path / "ab" / "checkouts").exists()
+    listed = subprocess.run(["git", "-C", str(repo), "worktree", "list"], capture_output=True,
+                            text=True, check=True).stdout
+    assert len(listed.splitlines()) == 1
+
+
+def test_each_side_trains_with_its_own_commits_code(repo: Path, tmp_path: Path) -> None:
+    rec = ab(repo, tmp_path / "ab", "HEAD~1", "HEAD", "solo")
+    assert rec["before"] != rec["after"]
+    # γ changed: the critic's targets differ from the first update on, so every seed's
+    # episodes part once the learned actor acts (the first episodes are warm-up noise).
+    parts = [v["first_differing"] for v in rec["per_seed"].values()]
+    assert all(p is not None for p in parts), rec["per_seed"]
+    runs = {(r["algo"], r["seed"]) for r in rec["per_run"]}
+    assert runs == {(side, s) for side in ("before", "after") for s in (0, 1)}
+
+
+def test_a_commit_that_is_not_there_is_refused_naming_it(repo: Path, tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, str(BENCHMARKS / "ab_commits.py"), "--repo",
+                           str(repo), "--before", "no-such-ref", "--after", "HEAD",
+                           "--out", str(tmp_path / "ab")], capture_output=True, text=True)
+    assert done.returncode != 0
+    assert "'no-such-ref': not a commit of" in done.stderr
