@@ -256,3 +256,56 @@ def test_td3_populations_and_bf16_sac_ones_write_their_critic_gradients_out() ->
     for algo in ("td3", "sac"):
         bf16 = pop(algo, "algo.precision=bf16")
         assert bf16.written_out and bf16.compute_dtype == torch.bfloat16
+
+
+def test_hand_written_sac_policy_gradients_equal_autograds_vjp() -> None:
+    """SAC's squashed Gaussian policy (:func:`egac.population.backprop.gaussian_policy`)
+    against :func:`torch.func.vjp` of the stacked actor, which the SAC population uses in
+    fp32: the sample and log-density equal, the weight gradients of arbitrary cotangents to
+    float32 rounding (∂ log π/∂u is written as 2 tanh u, autograd goes through softplus).
+    In bf16, against autocast's: within bf16 rounding, and nearer the float32 gradients
+    than autocast's own (the written-out squash and log-density run in float32)."""
+    pop = _stacked_members("sac", "branches")
+    gen = torch.Generator().manual_seed(11)
+    obs = _batch().obs
+    eps = torch.randn(3, 16, 3, generator=gen)
+    cot = (torch.randn(3, 16, 3, generator=gen), torch.randn(3, 16, generator=gen))
+    names = pop.param_names["actor"]
+    module = stacked_module(pop.bases[0].networks["actor"], pop.k)
+    pa = [p.detach() for p in pop.params["actor"]]
+    spec = backprop.GaussianActorSpec.of(pop.bases[0].networks["actor"], names)
+
+    def autograd(precision: str) -> tuple[tuple[Tensor, Tensor], list[Tensor]]:
+        def policy(ps: list[Tensor]) -> tuple[Tensor, Tensor]:
+            return in_precision(lambda o: functional_call(
+                module, dict(zip(names, ps, strict=True)), (o,), {"eps": eps}), precision,
+                torch.device("cpu"))(obs)
+        out, pullback = torch.func.vjp(policy, pa)
+        return out, pullback(cot)[0]
+
+    def written(dt: torch.dtype) -> tuple[tuple[Tensor, Tensor], list[Tensor]]:
+        out, pullback = backprop.gaussian_policy(spec, pa, obs, eps, dt)
+        return out, pullback(cot)[0]
+
+    (a32, lp32), want = autograd("fp32")
+    (a, lp), got = written(torch.float32)
+    torch.testing.assert_close(a, a32, rtol=0, atol=0)
+    torch.testing.assert_close(lp, lp32, rtol=1e-6, atol=1e-6)
+    assert len(got) == len(want) == len(names)
+    for name, g, w in zip(names, got, want, strict=True):
+        assert g.shape == w.shape and g.is_contiguous() and g.dtype == torch.float32, name
+        assert w.abs().max() > 0, name
+        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-6 * w.abs().max().item(),
+                                   msg=name)
+
+    def err(gs: list[Tensor], ws: list[Tensor]) -> float:
+        return (torch.stack([(g - w).norm() for g, w in zip(gs, ws, strict=True)]).norm()
+                / torch.stack([w.norm() for w in ws]).norm()).item()
+
+    (a_ac, lp_ac), autocast = autograd("bf16")
+    (a_bf, lp_bf), got_bf = written(torch.bfloat16)
+    assert err([a_bf, lp_bf], [a_ac, lp_ac]) < 2e-2
+    # measured 2026-12-21 on the Zen 4: 1-2 % against autocast's, whose own error from
+    # the float32 gradients is ~2× the written-out one's
+    assert err(got_bf, autocast) < 5e-2
+    assert err(got_bf, want) < err(autocast, want)

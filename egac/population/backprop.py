@@ -11,7 +11,10 @@ goes"). Here the backward of each layer is written as the products it is:
   ∂b = Σ_batch g, ∂x = g W;
 - ReLU: ``threshold_backward`` of the layer's output (the formula autograd uses);
 - the critic's concatenation: the input gradient split at the state branch's width;
-- the bounds: Q = q_b·tanh(q / q_b) and μ = b·tanh(z), through ``tanh_backward``.
+- the bounds: Q = q_b·tanh(q / q_b) and μ = b·tanh(z), through ``tanh_backward``;
+- SAC's squashed Gaussian policy (:func:`gaussian_policy`): a = b·tanh(m + σε) and its
+  log-density, differentiated by hand from the two heads' float32 outputs down (bf16 only;
+  SAC's fp32 population keeps autograd's, egac/population/stacked.py).
 
 Only what the update needs is computed: the critic step differentiates Eq. 7 with respect
 to the critic's weights; the actor step (Eq. 8-9) differentiates −Q(s, a) with respect to
@@ -29,13 +32,15 @@ gradient handed to Adam are float32.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
-from egac.nets import Actor, Critic
+from egac.nets import Actor, Critic, SquashedGaussianActor
 
 Tape = list[tuple[Tensor, Tensor, Tensor | None]]
 """Per layer: its input ``x``, its weight in the compute dtype, its ReLU output (None for
@@ -246,3 +251,76 @@ def actor_grads(actor: ActorSpec, critic: CriticSpec, pa: Sequence[Tensor],
     g = _backward(tape[n:], [actor.head], g_z.to(dt), grads, True)
     _backward(tape[:n], actor.trunk, g, grads, False)
     return grads, losses
+
+
+@dataclass(frozen=True)
+class GaussianActorSpec:
+    """Where a :class:`~egac.nets.SquashedGaussianActor` 's layers are in its parameter
+    list, and its scales and bounds."""
+
+    trunk: list[int]
+    mean: int
+    log_std: int
+    obs_scale: float
+    bound: float
+    log_std_bounds: tuple[float, float]
+    n_params: int
+
+    @classmethod
+    def of(cls, actor: nn.Module, names: Sequence[str]) -> GaussianActorSpec:
+        if not isinstance(actor, SquashedGaussianActor):
+            raise TypeError("hand-written backward: a SquashedGaussianActor, got "
+                            f"{type(actor).__name__}")
+        return cls(_linear_indices(actor.trunk, "trunk", names),
+                   _linear_indices(actor.mean, "mean", names)[0],
+                   _linear_indices(actor.log_std, "log_std", names)[0], actor.obs_scale,
+                   actor.action_bound, (actor.log_std_min, actor.log_std_max), len(names))
+
+
+def gaussian_policy(spec: GaussianActorSpec, pa: Sequence[Tensor], obs: Tensor, eps: Tensor,
+                    dt: torch.dtype = torch.float32
+                    ) -> tuple[tuple[Tensor, Tensor], Callable[[tuple[Tensor, Tensor]],
+                                                                tuple[list[Tensor]]]]:
+    """Every member's reparameterised sample of π(s) and its log-density, as
+    :meth:`egac.nets.SquashedGaussianActor.forward` computes them from the standard-normal
+    draw ``eps`` ``(K, B, act_dim)``, and the pullback of their cotangents to the actor's
+    weight gradients: ``((action, log_prob), pullback)`` as :func:`torch.func.vjp` returns
+    them for the stacked actor, ``pullback((g_action, g_log_prob)) -> (grads,)``.
+
+    The trunk and both heads run in ``dt``; from the heads' float32 outputs on (log σ's
+    squash, u = m + σε, tanh, the log-density) everything is float32, so in bf16 the values
+    and gradients are autocast's to bf16 rounding (autocast runs those in bfloat16). With
+    t = tanh(u): ∂a/∂u = b (1 − t²); ∂log π/∂u = 2t (the derivative of
+    −log(1 − tanh² u)), ∂log π/∂log σ = −1 directly, and u carries ∂/∂m and σε ∂/∂log σ;
+    log σ = lo + ½(hi − lo)(tanh x + 1) gives ∂/∂x through ``tanh_backward``.
+    """
+    lo, hi = spec.log_std_bounds
+    tape: Tape = []
+    h = _forward(pa, spec.trunk, (obs / spec.obs_scale).to(dt), dt, tape)
+    head_m: Tape = []
+    head_s: Tape = []
+    mean = _forward(pa, [spec.mean], h, dt, head_m, relu=False).float()
+    tx = torch.tanh(_forward(pa, [spec.log_std], h, dt, head_s, relu=False).float())
+    log_std = lo + 0.5 * (hi - lo) * (tx + 1.0)
+    sigma_eps = log_std.exp() * eps
+    u = mean + sigma_eps
+    t = torch.tanh(u)
+    log_normal = -0.5 * eps.pow(2) - log_std - 0.5 * math.log(2.0 * math.pi)
+    log_dtanh = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
+    log_prob = (log_normal - log_dtanh - math.log(spec.bound)).sum(-1)
+    action = spec.bound * t
+
+    def pullback(cotangents: tuple[Tensor, Tensor]) -> tuple[list[Tensor]]:
+        g_action, g_log_prob = cotangents
+        g_lp = g_log_prob.unsqueeze(-1)
+        g_u = torch.ops.aten.tanh_backward(g_action * spec.bound, t) + g_lp * (2.0 * t)
+        g_log_std = g_u * sigma_eps - g_lp
+        g_x = torch.ops.aten.tanh_backward(g_log_std * (0.5 * (hi - lo)), tx)
+        grads: list[Tensor] = [None] * spec.n_params  # type: ignore[list-item]
+        g_h = _backward(head_m, [spec.mean], g_u.to(dt), grads, True)
+        g_h2 = _backward(head_s, [spec.log_std], g_x.to(dt), grads, True)
+        assert g_h is not None and g_h2 is not None
+        _backward(tape, spec.trunk, g_h + g_h2, grads, False)
+        return (grads,)
+
+    return (action, log_prob), pullback

@@ -13,7 +13,9 @@ bf16 (egac/population/backprop.py, in the weights' own layout; egac/population/s
 says why not in fp32 and to what they equal autograd's), autograd's in fp32; the solo α
 and actor losses (:func:`~egac.algos.sac.compute_loss_ent_coef`,
 :func:`~egac.algos.sac.compute_loss_pi`) vmapped over the members and differentiated by
-autograd. What stays per member in
+autograd with respect to the policy's sample and its log-density, carried back to the
+policy's weights by the policy's vector-Jacobian product: autograd's in fp32, written out in
+bf16 (:func:`egac.population.backprop.gaussian_policy`). What stays per member in
 Python: the two reparameterisation draws of each update, ε for π(s) then ε' for
 a' ~ π(s'), from the member's generator in the solo order. Per-member scalars are
 ``(K,)`` tensors (``lr_actor``, ``lr_critic``, ``lr_ent_coef``, ``gamma``, ``tau``,
@@ -39,6 +41,7 @@ from egac.algos.sac import (
 from egac.buffer import Batch
 from egac.checks import ConfigError
 from egac.config import Config
+from egac.population import backprop
 from egac.population.learner import PopulationLearner
 from egac.population.stacked import StackedMembers, scored
 from egac.population.td3 import PopulationTD3
@@ -87,6 +90,8 @@ class PopulationSAC(StackedMembers):
         self.target_entropy = torch.tensor([m.target_entropy for m in self.bases],
                                            dtype=torch.float32, device=device)
         self._log_scale = first._log_scale  # act_dim and the bound are shared
+        self._actor_spec = backprop.GaussianActorSpec.of(first.networks["actor"],
+                                                         self.param_names["actor"])
         self._step = Step(self._update, "population SAC update", cfgs[0].algo.compile)
 
     def _draws(self, batch: Batch, active: Sequence[bool]) -> tuple[Tensor, Tensor]:
@@ -121,7 +126,11 @@ class PopulationSAC(StackedMembers):
         def policy(ap: list[Tensor]) -> tuple[Tensor, Tensor]:
             return self.network("actor", ap)(obs, eps=eps_pi)
 
-        (action_pi, log_prob_raw), policy_vjp = vjp(policy, aparams)
+        if self.written_out:  # bf16: the policy's gradients written out too
+            (action_pi, log_prob_raw), policy_vjp = backprop.gaussian_policy(
+                self._actor_spec, aparams, obs, eps_pi, self.compute_dtype)
+        else:
+            (action_pi, log_prob_raw), policy_vjp = vjp(policy, aparams)
         log_prob_pi = log_prob_raw + self._log_scale
 
         metrics: dict[str, Tensor] = {}

@@ -14,12 +14,13 @@ and :func:`egac.evaluate.load_policy` load.
 The batched update runs the networks' own forward with every ``nn.Linear`` a batched
 product (:func:`~egac.population.learner.stacked_module`). TD3's gradients are written out
 (:func:`egac.population.backprop.twin_critic_grads`,
-:func:`egac.population.backprop.actor_grads`), and so are SAC's critic gradients in bf16:
-in the weights' own layout, which Adam reads at the speed of its arithmetic, where
-autograd's are transposed views. In fp32 they are autograd's bits on the same stacked
-forward (on the Xeon this was built on; to the last bits elsewhere,
-tests/test_population_backprop.py); in bf16 the critic's are autograd's under autocast, the
-actor's to bf16 rounding (its tanh takes the head's float32 output, as DDPG's does).
+:func:`egac.population.backprop.actor_grads`), and so are SAC's critic and policy gradients
+in bf16 (:func:`~egac.population.backprop.gaussian_policy`): in the weights' own layout,
+which Adam reads at the speed of its arithmetic, where autograd's are transposed views. In
+fp32 they are autograd's bits on the same stacked forward (on the Xeon this was built on; to
+the last bits elsewhere, tests/test_population_backprop.py); in bf16 the critic's are
+autograd's under autocast, the actors' to bf16 rounding (from their heads' float32 outputs
+on they compute in float32, where autocast stays in bfloat16; DDPG's does the same).
 Elsewhere the gradients are autograd's: the solo losses vmapped over the members' network
 outputs (:func:`scored`), their sum differentiated (the members' gradients are
 independent). Compiled, Inductor fuses the written-out graphs differently from autograd's,
@@ -161,7 +162,8 @@ class StackedMembers:
         """Members' ``active`` as a ``(K,)`` device mask, None when all are."""
         self.written_out = self.CRITIC_LOSS_SCALE is not None and (
             self.WRITTEN_OUT_IN_FP32 or self.precision == "bf16")
-        """Whether the twin critics' gradients are written out (module doc)."""
+        """Whether the twin critics' gradients are written out (module doc); SAC's policy
+        gradients too where it is set."""
         self.compute_dtype = compute_dtype(self.precision)
         """The products' dtype in the written-out gradients (``algo.precision``)."""
         if self.written_out:
