@@ -211,21 +211,33 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | None:
     checkouts = out / "checkouts"
     code = {"before": checkouts / "before", "after": checkouts / "after"}
     repo = args.repo.resolve()
-    label = {"before": checkout(repo, args.before, code["before"])}
-    if args.after:
-        label["after"] = checkout(repo, args.after, code["after"])
-    elif repo != ROOT:
-        p.error("--after: name a commit of --repo (the working tree is this script's)")
-    else:
-        dirty = git(repo, "status", "--porcelain", "--", "egac", "conf")
-        label["after"] = git(repo, "rev-parse", "--short", "HEAD") + (
-            "+changes" if dirty else "")
-        code["after"] = None
+    if not args.after:  # the working tree: the egac this Python imports must be it
+        if repo != ROOT:
+            p.error("--after: name a commit of --repo (the working tree is this script's)")
+        import egac
+
+        installed = Path(egac.__file__).resolve().parent.parent
+        if installed != ROOT:
+            p.error(f"--after: the egac this Python imports is {installed}'s, not this "
+                    f"repository's ({ROOT}); name a commit, or install this one (pip "
+                    "install -e .)")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     procs: dict[str, subprocess.Popen] = {}
     started: dict[str, float] = {}
     wall: dict[str, float] = {}
+    label: dict[str, str] = {}
+    created: list[Path] = []  # the checkouts this invocation made, removed at its end
     try:
+        label["before"] = checkout(repo, args.before, code["before"])
+        created.append(code["before"])
+        if args.after:
+            label["after"] = checkout(repo, args.after, code["after"])
+            created.append(code["after"])
+        else:
+            dirty = git(repo, "status", "--porcelain", "--", "egac", "conf")
+            label["after"] = git(repo, "rev-parse", "--short", "HEAD") + (
+                "+changes" if dirty else "")
+            code["after"] = None
         for side in SIDES:
             cmd = [sys.executable, __file__, "--child", side, "--code", str(code[side] or ""),
                    "--algo", args.algo, "--seeds", str(args.seeds), "--steps",
@@ -250,9 +262,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | None:
             if proc.poll() is None:
                 proc.kill()
         if not args.keep_checkouts:
-            for c in code.values():
-                if c is not None and c.exists():
-                    git(repo, "worktree", "remove", "--force", str(c))
+            for c in created:
+                git(repo, "worktree", "remove", "--force", str(c))
             if checkouts.exists() and not any(checkouts.iterdir()):
                 checkouts.rmdir()
     from egac import provenance

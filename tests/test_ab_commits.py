@@ -69,9 +69,16 @@ def test_each_side_trains_with_its_own_commits_code(repo: Path, tmp_path: Path) 
     assert runs == {(side, s) for side in ("before", "after") for s in (0, 1)}
 
 
-def test_a_commit_that_is_not_there_is_refused_naming_it(repo: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("refs", [("no-such-ref", "HEAD"), ("HEAD", "no-such-ref")])
+def test_a_commit_that_is_not_there_is_refused_naming_it(refs: tuple[str, str], repo: Path,
+                                                          tmp_path: Path) -> None:
+    before, after = refs
     done = subprocess.run([sys.executable, str(BENCHMARKS / "ab_commits.py"), "--repo",
-                           str(repo), "--before", "no-such-ref", "--after", "HEAD",
+                           str(repo), "--before", before, "--after", after,
                            "--out", str(tmp_path / "ab")], capture_output=True, text=True)
     assert done.returncode != 0
     assert "'no-such-ref': not a commit of" in done.stderr
+    # The checkout made for the good commit is gone again.
+    listed = subprocess.run(["git", "-C", str(repo), "worktree", "list"], capture_output=True,
+                            text=True, check=True).stdout
+    assert len(listed.splitlines()) == 1 and not (tmp_path / "ab" / "checkouts").exists()
