@@ -20,7 +20,8 @@ Every run trains with ``--overrides`` on top of ``+algo=<algo>``, ``seed=<s>`` a
 ``train.total_steps=<steps>``; ``--launcher population`` trains the seeds as one population
 (``egac.population.trainer.train_population``, the population launcher's computation),
 ``--launcher solo`` one ``egac.train.run`` after another. Prints a table; ``--json`` writes
-it (paths relative to the repository).
+it (paths relative to the repository). ``--analyse-only`` analyses an ``--out`` again without
+training (another ``--threshold``, say).
 
     python benchmarks/ab_commits.py --before 8034218 --algo td3 --seeds 10 --steps 5000 \
         --overrides "algo.precision=bf16 env.compile=true" --out runs/ab_td3_bf16 \
@@ -41,6 +42,9 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 SIDES = ("before", "after")
+TRAINED = "ab_commits.json"
+"""What a training invocation records in ``--out`` (commits, command, wall times):
+``--analyse-only`` reads it."""
 EPISODE_COLUMNS = ("return", "length", "success")
 """What "the same episodes" compares (not the wall times)."""
 
@@ -193,12 +197,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | None:
     p.add_argument("--repo", type=Path, default=ROOT,
                    help="the git repository the commits are of (default: this script's)")
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--analyse-only", action="store_true",
+                   help="train nothing: analyse the runs already in --out again (e.g. with "
+                        "another --threshold), from the record their training wrote")
     p.add_argument("--child", choices=SIDES, help=argparse.SUPPRESS)
     p.add_argument("--code", default="", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child:
         child(args)
         return None
+    if args.analyse_only:
+        return report(args.out.resolve(), args.threshold, args.json)
     if not args.before:
         p.error("--before: which commit's runs are the baseline (e.g. --before HEAD~1)")
     if args.seeds < 1 or args.steps < 1:
@@ -280,10 +289,23 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | None:
         "train_s": {side: float((out / side / "wall_s.txt").read_text()) for side in SIDES},
         "machine": provenance.machine_summary(),
     }
-    record.update(analyse(out, args.seeds, args.threshold))
+    (out / TRAINED).write_text(json.dumps(record, indent=1) + "\n")
+    return report(out, args.threshold, args.json)
+
+
+def report(out: Path, threshold: float, json_path: Path | None) -> dict[str, Any]:
+    """Analyse the runs in ``out`` (:func:`analyse`) beside the record their training wrote
+    (:data:`TRAINED`), print the table, write ``json_path``."""
+    try:
+        record = json.loads((out / TRAINED).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise SystemExit(f"--out {out}: no readable {TRAINED} ({e}); is it a directory "
+                         "this script trained into?") from e
+    record["threshold"] = threshold
+    record.update(analyse(out, record["seeds"], threshold))
     print_table(record)
-    if args.json:
-        args.json.write_text(json.dumps(record, indent=1, default=str) + "\n")
+    if json_path:
+        json_path.write_text(json.dumps(record, indent=1, default=str) + "\n")
     return record
 
 

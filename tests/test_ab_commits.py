@@ -56,6 +56,16 @@ def test_one_commit_against_itself_trains_the_same_episodes(repo: Path, tmp_path
     listed = subprocess.run(["git", "-C", str(repo), "worktree", "list"], capture_output=True,
                             text=True, check=True).stdout
     assert len(listed.splitlines()) == 1
+    # Analysed again with another threshold, without training: the same runs.
+    again = subprocess.run([sys.executable, str(BENCHMARKS / "ab_commits.py"),
+                            "--analyse-only", "--out", str(tmp_path / "ab"), "--threshold",
+                            "-60", "--json", str(tmp_path / "again.json")],
+                           capture_output=True, text=True, cwd=ROOT)
+    assert again.returncode == 0, again.stderr[-3000:]
+    rec2 = json.loads((tmp_path / "again.json").read_text())
+    assert rec2["threshold"] == -60 and rec2["per_seed"] == rec["per_seed"]
+    assert (rec2["before"], rec2["wall_s"]) == (rec["before"], rec["wall_s"])
+    assert [r["steps"] for r in rec2["per_run"]] != [r["steps"] for r in rec["per_run"]]
 
 
 def test_each_side_trains_with_its_own_commits_code(repo: Path, tmp_path: Path) -> None:
