@@ -8,12 +8,12 @@ checked out into a temporary ``git worktree``) and once with ``--after`` (the wo
 tree, uncommitted changes included, unless a commit is named), the two side by side, one
 process per core (``--one-at-a-time`` for one after the other), and reports:
 
-- per seed, whether the two runs' episodes are equal (returns, lengths and successes) and
-  the first episode where they part;
-- the steps until a group of 4 episodes first averages a return ≥ ``--threshold``
-  (RESULTS.md's "learned") and the mean return of the final 10% of the budget, after /
-  before as a ratio of IQMs over the seeds with a 95% stratified-bootstrap interval
-  (``egac.analysis.ratio``), which should contain 1;
+- through ``benchmarks/compare_sweeps.py``: per seed, whether the two runs' episodes are
+  the same bit for bit and, if not, the step at which they part, and how their final
+  learner states differ; the steps until a group of 4 episodes first averages a return
+  ≥ ``--threshold`` (RESULTS.md's "learned") and the mean return of the final 10% of the
+  budget, after / before as a ratio of IQMs over the seeds with a 95% stratified-bootstrap
+  interval (``egac.analysis.ratio``), which should contain 1; and each side's IQMs;
 - each side's wall time, and its time in training alone (imports and set-up excluded).
 
 Every run trains with ``--overrides`` on top of ``+algo=<algo>``, ``seed=<s>`` and
@@ -45,8 +45,6 @@ SIDES = ("before", "after")
 TRAINED = "ab_commits.json"
 """What a training invocation records in ``--out`` (commits, command, wall times):
 ``--analyse-only`` reads it."""
-EPISODE_COLUMNS = ("return", "length", "success")
-"""What "the same episodes" compares (not the wall times)."""
 
 
 def git(repo: Path, *args: str) -> str:
@@ -121,57 +119,45 @@ def child(args: argparse.Namespace) -> None:
     (out / "wall_s.txt").write_text(f"{time.perf_counter() - t:.1f}\n")
 
 
-def same_episodes(a: Path, b: Path) -> dict[str, Any]:
-    """Whether two runs' ``episodes.csv`` agree in :data:`EPISODE_COLUMNS`, and where not,
-    the first episode (0-based row) that differs."""
-    import pandas as pd
-
-    ea, eb = pd.read_csv(a / "episodes.csv"), pd.read_csv(b / "episodes.csv")
-    n = min(len(ea), len(eb))
-    cols = list(EPISODE_COLUMNS)
-    differs = (ea[cols].iloc[:n].to_numpy() != eb[cols].iloc[:n].to_numpy()).any(axis=1)
-    first = int(differs.argmax()) if differs.any() else (n if len(ea) != len(eb) else None)
-    return {"episodes": [len(ea), len(eb)], "same": first is None, "first_differing": first}
-
-
-def analyse(out: Path, seeds: int, threshold: float) -> dict[str, Any]:
+def analyse(out: Path, threshold: float) -> dict[str, Any]:
+    """The two sides' runs compared by ``benchmarks/compare_sweeps.py`` (after / before),
+    and each side's IQMs."""
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import pandas as pd
-    from bench_sweep import run_table
+    from compare_sweeps import compare
 
     from egac import analysis
 
-    per_run = pd.concat([run_table(analysis.load(out / side), threshold).assign(algo=side)
-                         for side in SIDES], ignore_index=True)
-    record: dict[str, Any] = {
-        "per_seed": {f"seed={s}": same_episodes(out / "before" / f"seed={s}",
-                                                out / "after" / f"seed={s}")
-                     for s in range(seeds)},
-        "ratio_after_before": {v: analysis.ratio(per_run, "after", "before", v)
-                               for v in ("steps", "final_return")},
-        "iqm": {side: {v: float(analysis.iqm(per_run[per_run.algo == side][v].to_numpy(float)))
-                       for v in ("steps", "final_return")} for side in SIDES},
-        "per_run": per_run.drop(columns=["path"], errors="ignore").to_dict("records"),
-    }
-    return record
+    cmp = compare(out / "after", out / "before", ("after", "before"), threshold)
+    per_run = pd.DataFrame(cmp["per_run"])
+    return {"comparison": cmp,
+            "iqm": {side: {v: float(analysis.iqm(per_run[per_run.algo == side][v]
+                                                 .to_numpy(float)))
+                           for v in ("steps", "final_return")} for side in SIDES}}
 
 
 def print_table(record: dict[str, Any]) -> None:
-    same = [k for k, v in record["per_seed"].items() if v["same"]]
-    parted = {k: v["first_differing"] for k, v in record["per_seed"].items() if not v["same"]}
+    cmp = record["comparison"]
+    parted = {q["seed"]: q["parts_at_step"] for q in cmp["paired"]
+              if q["parts_at_step"] is not None}
     print(f"\nbefore {record['before']} | after {record['after']} | {record['launcher']}, "
           f"{record['seeds']} seeds, N = {record['steps']}, {' '.join(record['overrides'])}")
-    print(f"same episodes: {len(same)}/{record['seeds']} seeds"
-          + (f"; the others part at episode {parted}" if parted else ""))
-    print(f"{'measure':<14}{'before (IQM)':>14}{'after (IQM)':>14}{'after/before':>14}"
-          f"{'95% interval':>20}")
-    for v, r in record["ratio_after_before"].items():
-        interval = f"[{r['ci_low']:.3f}, {r['ci_high']:.3f}]"
-        print(f"{v:<14}{record['iqm']['before'][v]:>14.4g}{record['iqm']['after'][v]:>14.4g}"
-              f"{r['ratio']:>14.3f}{interval:>20}")
-    steps = record["ratio_after_before"]["steps"]
-    print(f"censored (never reached the threshold): before {steps['censored_denominator']}, "
-          f"after {steps['censored_numerator']} of {record['seeds']}")
+    print(f"same episodes: {len(cmp['paired']) - len(parted)}/{record['seeds']} seeds"
+          + (f"; the others part at step (by seed) {parted}" if parted else ""))
+    ratios = cmp["ratio"].get(record["algo"])
+    if ratios is None:
+        print("no ratios: they need at least two seeds")
+    else:
+        print(f"{'measure':<14}{'before (IQM)':>14}{'after (IQM)':>14}{'after/before':>14}"
+              f"{'95% interval':>20}")
+        for v, r in ratios.items():
+            interval = f"[{r['ci_low']:.3f}, {r['ci_high']:.3f}]"
+            print(f"{v:<14}{record['iqm']['before'][v]:>14.4g}"
+                  f"{record['iqm']['after'][v]:>14.4g}{r['ratio']:>14.3f}{interval:>20}")
+        steps = ratios["steps"]
+        print(f"censored (never reached the threshold): before "
+              f"{steps['censored_denominator']}, after {steps['censored_numerator']} of "
+              f"{record['seeds']}")
     print("wall time (training only): " + ", ".join(
         f"{s} {record['wall_s'][s]:.0f} s ({record['train_s'][s]:.0f} s)" for s in SIDES))
 
@@ -302,7 +288,7 @@ def report(out: Path, threshold: float, json_path: Path | None) -> dict[str, Any
         raise SystemExit(f"--out {out}: no readable {TRAINED} ({e}); is it a directory "
                          "this script trained into?") from e
     record["threshold"] = threshold
-    record.update(analyse(out, record["seeds"], threshold))
+    record.update(analyse(out, threshold))
     print_table(record)
     if json_path:
         json_path.write_text(json.dumps(record, indent=1, default=str) + "\n")

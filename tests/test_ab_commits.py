@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from conftest import BENCHMARKS
 
@@ -48,8 +49,13 @@ def test_one_commit_against_itself_trains_the_same_episodes(repo: Path, tmp_path
                                                             ) -> None:
     rec = ab(repo, tmp_path / "ab", "HEAD~1", "HEAD~1", "population")
     assert rec["before"] == rec["after"]
-    assert all(v["same"] and v["episodes"][0] > 5 for v in rec["per_seed"].values())
-    assert rec["ratio_after_before"]["final_return"]["ratio"] == pytest.approx(1.0)
+    paired = rec["comparison"]["paired"]
+    assert [q["seed"] for q in paired] == [0, 1]
+    assert all(q["parts_at_step"] is None and q["final_state"]["differing"] == 0
+               for q in paired)
+    assert all(len(pd.read_csv(tmp_path / "ab" / side / f"seed={s}" / "episodes.csv")) > 5
+               for side in ("before", "after") for s in (0, 1))
+    assert rec["comparison"]["ratio"]["ddpg"]["final_return"]["ratio"] == pytest.approx(1.0)
     assert set(rec["wall_s"]) == {"before", "after"}
     # The checkouts are gone; the git repository forgot them.
     assert not (tmp_path / "ab" / "checkouts").exists()
@@ -63,9 +69,10 @@ def test_one_commit_against_itself_trains_the_same_episodes(repo: Path, tmp_path
                            capture_output=True, text=True, cwd=ROOT)
     assert again.returncode == 0, again.stderr[-3000:]
     rec2 = json.loads((tmp_path / "again.json").read_text())
-    assert rec2["threshold"] == -60 and rec2["per_seed"] == rec["per_seed"]
+    assert rec2["threshold"] == -60 and rec2["comparison"]["paired"] == paired
     assert (rec2["before"], rec2["wall_s"]) == (rec["before"], rec["wall_s"])
-    assert [r["steps"] for r in rec2["per_run"]] != [r["steps"] for r in rec["per_run"]]
+    assert ([r["steps"] for r in rec2["comparison"]["per_run"]]
+            != [r["steps"] for r in rec["comparison"]["per_run"]])
 
 
 def test_each_side_trains_with_its_own_commits_code(repo: Path, tmp_path: Path) -> None:
@@ -73,9 +80,9 @@ def test_each_side_trains_with_its_own_commits_code(repo: Path, tmp_path: Path) 
     assert rec["before"] != rec["after"]
     # γ changed: the critic's targets differ from the first update on, so every seed's
     # episodes part once the learned actor acts (the first episodes are warm-up noise).
-    parts = [v["first_differing"] for v in rec["per_seed"].values()]
-    assert all(p is not None for p in parts), rec["per_seed"]
-    runs = {(r["algo"], r["seed"]) for r in rec["per_run"]}
+    parts = [q["parts_at_step"] for q in rec["comparison"]["paired"]]
+    assert len(parts) == 2 and all(p is not None for p in parts), rec["comparison"]["paired"]
+    runs = {(r["algo"], r["seed"]) for r in rec["comparison"]["per_run"]}
     assert runs == {(side, s) for side in ("before", "after") for s in (0, 1)}
 
 
