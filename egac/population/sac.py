@@ -122,15 +122,12 @@ class PopulationSAC(StackedMembers):
         sample's, as solo). ``(K,)`` metrics, the inactive members' not yet zeroed."""
         batch = Batch(obs, action, reward, next_obs, terminated)
         aparams = [p.detach() for p in self.params["actor"]]
-
-        def policy(ap: list[Tensor]) -> tuple[Tensor, Tensor]:
-            return self.network("actor", ap)(obs, eps=eps_pi)
-
         if self.written_out:  # bf16: the policy's gradients written out too
             (action_pi, log_prob_raw), policy_vjp = backprop.gaussian_policy(
                 self._actor_spec, aparams, obs, eps_pi, self.compute_dtype)
         else:
-            (action_pi, log_prob_raw), policy_vjp = vjp(policy, aparams)
+            (action_pi, log_prob_raw), policy_vjp = vjp(
+                lambda ap: self.network("actor", ap)(obs, eps=eps_pi), aparams)
         log_prob_pi = log_prob_raw + self._log_scale
 
         metrics: dict[str, Tensor] = {}
