@@ -50,5 +50,6 @@ hydra:
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S.%f}
     # One run = one directory named from its overrides, e.g. `algo.arc.eta_cap=0.1,seed=3`,
-    # so TensorBoard run names read as the sweep's settings.
-    subdir: ${hydra.job.override_dirname}
+    # so TensorBoard run names read as the sweep's settings; a name past the file system's
+    # 255 bytes is cut and ends in a hash of the whole name (egac/run_names.py).
+    subdir: ${egac.run_dirname:${hydra.job.override_dirname}}

@@ -34,7 +34,7 @@ hydra:
     dir: outputs/eval/${now:%Y-%m-%d}/${now:%H-%M-%S.%f}
   sweep:
     dir: multirun/eval/${now:%Y-%m-%d}/${now:%H-%M-%S.%f}
-    subdir: ${hydra.job.override_dirname}
+    subdir: ${egac.run_dirname:${hydra.job.override_dirname}}
   help:
     app_name: egac.evaluate
     header: |

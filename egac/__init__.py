@@ -2,6 +2,8 @@
 
 Importing egac registers the gymnasium env ``egac/ARA-v0`` (single: ``gymnasium.make``,
 batched: ``gymnasium.make_vec``); the simulator itself is imported only when an env is made.
+It also registers the OmegaConf resolver ``egac.run_dirname`` that conf/ names sweep run
+directories with (egac.run_names).
 """
 
 __version__ = "0.1.0"
@@ -25,3 +27,12 @@ def _register_envs() -> None:
 
 
 _register_envs()
+
+
+def _register_resolvers() -> None:
+    from egac.run_names import register_resolvers
+
+    register_resolvers()
+
+
+_register_resolvers()
