@@ -1,0 +1,229 @@
+"""The pace check (issue 12): a population and solo runs side by side, one per core, so that
+both see the same machine speed.
+
+A sweep timed through one launcher and then the other (``bench_sweep.py``) compares two
+stretches of wall time; on a machine whose speed moves by up to ~2× within an hour (the
+Zen 4 of RESULTS.md) that comparison measures the machine as much as the launchers. Here
+both sides run at once:
+
+- one population of ``--members`` runs (seeds 0 … K−1) in one process on one thread:
+  ``hydra/launcher=population hydra.launcher.processes=1 hydra.launcher.threads=1``;
+- beside it, one joblib worker (``hydra/launcher=local hydra.launcher.n_jobs=1``, one
+  thread) training solo runs of the same config one after another (seeds 0, 1, …),
+  stopped when the population ends.
+
+Each side's pace is member-steps per second on its one core: the population's K × N over
+its command's wall time (its compile and final evaluations included), the solo side's N
+per finished run over that run's time (``.hydra/config.yaml`` written to
+``final_eval.csv`` written: its compile and evaluation included). Their ratio is the
+population's speed-up per core — what a sweep through ``hydra/launcher=population
+hydra.launcher.processes=<cores>`` gains over joblib with one job per core, with the
+machine's drift taken out. Where no solo run has finished when the population ends, the
+first one is waited for (said in the output: it then ran its end alone).
+
+Each member that a solo run repeats (same seed) is compared with it, episode by episode
+(``compare_sweeps.first_difference``): "same" means the population learned what the
+solo run learned bit for bit; a step says where rounding made them part.
+
+    python benchmarks/pace_check.py [--members 8] [--solo-runs 12] [--steps 20000]
+        [--algo egac] [--precision fp32|bf16] [--solo-precision fp32]
+        [--extra "env.compile=true"] [--out runs/pace] [--json F]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+from omegaconf import OmegaConf
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from compare_sweeps import first_difference
+
+from egac import provenance
+
+ROOT = Path(__file__).resolve().parents[1]
+PRECISIONS = ("fp32", "bf16")
+
+
+def commands(args: argparse.Namespace, out: Path) -> dict[str, list[str]]:
+    """The two sides' multirun commands (module doc)."""
+    base = [sys.executable, "-m", "egac.train", "-m", f"+algo={args.algo}",
+            f"train.total_steps={args.steps}", "train.progress_bar=false", *args.extra]
+
+    def precision(p: str) -> list[str]:
+        return [] if p == "fp32" else [f"algo.precision={p}"]
+
+    return {
+        "population": [*base, *precision(args.precision), f"seed=range({args.members})",
+                       f"hydra.sweep.dir={out / 'population'}", "hydra/launcher=population",
+                       "hydra.launcher.processes=1", "hydra.launcher.threads=1"],
+        "solo": [*base, *precision(args.solo_precision), f"seed=range({args.solo_runs})",
+                 f"hydra.sweep.dir={out / 'local'}", "hydra/launcher=local",
+                 "hydra.launcher.n_jobs=1"],
+    }
+
+
+def run_dirs(sweep_dir: Path) -> list[Path]:
+    """The run dirs of a sweep (named from their overrides, conf/config.yaml), in the order
+    they started (their ``.hydra/config.yaml`` written)."""
+    found = sweep_dir.glob("*/.hydra/config.yaml") if sweep_dir.is_dir() else []
+    return [c.parents[1] for c in sorted(found, key=lambda c: c.stat().st_mtime)]
+
+
+def seed_of(run_dir: Path) -> int:
+    return int(OmegaConf.load(run_dir / ".hydra" / "config.yaml").seed)
+
+
+def finished_runs(sweep_dir: Path) -> list[dict[str, Any]]:
+    """The solo runs of ``sweep_dir`` that wrote their final evaluation, in the order they
+    started, each with its seed and its time from its config written to its final
+    evaluation written."""
+    runs = []
+    for run in run_dirs(sweep_dir):
+        final = run / "final_eval.csv"
+        if final.exists():
+            runs.append({"run": run.name, "seed": seed_of(run),
+                         "wall_s": round(final.stat().st_mtime
+                                         - (run / ".hydra" / "config.yaml").stat().st_mtime, 1)})
+    return runs
+
+
+def same_learning(population: Path, local: Path, runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per seed both sides trained: ``"same"`` where every episode is equal, else the step at
+    which the runs part (compare_sweeps.first_difference)."""
+    members = {seed_of(d): d for d in run_dirs(population)}
+    out: dict[str, Any] = {}
+    for run in runs:
+        m = members.get(run["seed"])
+        if m is None or not (m / "episodes.csv").exists():
+            continue
+        step = first_difference(pd.read_csv(m / "episodes.csv"),
+                                pd.read_csv(local / run["run"] / "episodes.csv"))
+        out[str(run["seed"])] = "same" if step is None else int(step)
+    return out
+
+
+def stop(proc: subprocess.Popen) -> None:
+    """Stop the solo side: its whole process group (joblib's worker included)."""
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    except ProcessLookupError:
+        pass
+
+
+def measure(args: argparse.Namespace) -> dict[str, Any]:
+    out = args.out if args.out.is_absolute() else ROOT / args.out
+    for side in ("population", "local"):
+        if (out / side).exists():  # never train over an earlier check's runs
+            raise SystemExit(f"--out {provenance.relative_path(out)}: {side}/ is already there "
+                             "(an earlier check); name a new --out, or move it aside")
+    cmds = commands(args, out)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
+    out.mkdir(parents=True, exist_ok=True)
+    logs = {name: open(out / f"{name}.log", "w") for name in cmds}  # noqa: SIM115
+    for cmd in cmds.values():
+        print(f"$ OMP_NUM_THREADS=1 {shlex.join(cmd)}", flush=True)
+    t0 = time.perf_counter()
+    solo = subprocess.Popen(cmds["solo"], env=env, cwd=ROOT, stdout=logs["solo"],
+                            stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        rc = subprocess.run(cmds["population"], env=env, cwd=ROOT, stdout=logs["population"],
+                            stderr=subprocess.STDOUT).returncode
+        population_s = time.perf_counter() - t0
+        if rc != 0:
+            raise SystemExit(f"the population failed (exit {rc}); its log: "
+                             f"{provenance.relative_path(logs['population'].name)}")
+        # The solo side out of seeds before the population ended: it idled meanwhile.
+        solo_ran_out = solo.poll() is not None
+        waited = False
+        while not finished_runs(out / "local") and solo.poll() is None:
+            waited = True  # no solo run finished yet: wait for the first one
+            time.sleep(1)
+    finally:
+        stop(solo)
+        for f in logs.values():
+            f.close()
+    runs = finished_runs(out / "local")
+    if not runs:
+        raise SystemExit("no solo run finished (its log: "
+                         f"{provenance.relative_path(logs['solo'].name)})")
+    pop_pace = args.members * args.steps / population_s
+    solo_pace = args.steps * len(runs) / sum(r["wall_s"] for r in runs)
+    return {
+        "what": "pace check (benchmarks/pace_check.py): one population beside one joblib "
+                "worker running solo runs one after another, one per core, started together",
+        "command": "python benchmarks/pace_check.py " + shlex.join(sys.argv[1:]),
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "commit": provenance.code_version(), "machine": provenance.machine_summary(),
+        "algo": args.algo, "members": args.members, "steps": args.steps,
+        "precision": args.precision, "solo_precision": args.solo_precision,
+        "extra": args.extra, "out": provenance.relative_path(out),
+        **{f"{name}_command": "OMP_NUM_THREADS=1 python " + shlex.join(
+            c.replace(f"{ROOT}/", "") for c in cmd[1:]) for name, cmd in cmds.items()},
+        "timing": "population: wall time of its command; solo runs: .hydra/config.yaml "
+                  "written to final_eval.csv written",
+        "population_wall_s": round(population_s, 1),
+        "population_member_steps_per_s": round(pop_pace, 2),
+        "solo_runs": runs, "solo_steps_per_s": round(solo_pace, 2),
+        "waited_for_first_solo_run": waited, "solo_side_ran_out_of_seeds": solo_ran_out,
+        "population_over_solo_per_core": round(pop_pace / solo_pace, 3),
+        "same_as_solo": same_learning(out / "population", out / "local", runs),
+    }
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--members", type=int, default=8)
+    p.add_argument("--solo-runs", type=int, default=12,
+                   help="seeds queued on the solo side (more than can finish meanwhile)")
+    p.add_argument("--steps", type=int, default=20_000)
+    p.add_argument("--algo", default="egac")
+    p.add_argument("--precision", choices=PRECISIONS, default="fp32",
+                   help="the population's algo.precision")
+    p.add_argument("--solo-precision", choices=PRECISIONS, default="fp32")
+    p.add_argument("--extra", type=shlex.split, default=["env.compile=true"],
+                   help="overrides for both sides (default: the studies' env.compile=true)")
+    p.add_argument("--out", type=Path, default=Path("runs/pace"))
+    p.add_argument("--json", type=Path, default=None)
+    args = p.parse_args(argv)
+    if args.members < 1 or args.solo_runs < 1 or args.steps < 1:
+        p.error("--members, --solo-runs and --steps must be positive")
+    record = measure(args)
+    print(f"\npopulation of {args.members} ({args.precision}): "
+          f"{record['population_wall_s']:.0f} s, "
+          f"{record['population_member_steps_per_s']:.1f} member-steps/s")
+    print(f"solo ({args.solo_precision}): {len(record['solo_runs'])} runs, "
+          + ", ".join(f"{r['wall_s']:.0f}" for r in record["solo_runs"])
+          + f" s, {record['solo_steps_per_s']:.1f} steps/s"
+          + (" (waited for the first to finish)" if record["waited_for_first_solo_run"] else ""))
+    if record["solo_side_ran_out_of_seeds"]:
+        print(f"warning: the solo side trained all {args.solo_runs} seeds before the population "
+              "ended and then idled: queue more with --solo-runs")
+    print(f"population / solo per core: {record['population_over_solo_per_core']:.3f}")
+    print("same episodes as the solo run of its seed: "
+          + (", ".join(f"seed {s}: {v if v == 'same' else f'parts at step {v}'}"
+                       for s, v in record["same_as_solo"].items()) or "no seed on both sides"))
+    if args.json:
+        args.json.write_text(json.dumps(record, indent=1))
+    return record
+
+
+if __name__ == "__main__":
+    main()

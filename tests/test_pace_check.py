@@ -1,0 +1,59 @@
+"""benchmarks/pace_check.py: a real population and a real joblib worker side by side (tiny
+networks; behaviour only, the times are never asserted)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+from conftest import load_benchmark
+
+from egac import analysis
+from egac.run_names import NAME_MAX
+
+TINY = ("device=cpu train.checkpoint_interval=0 env.max_episode_steps=40 env.num_envs=2 "
+        "algo.actor_hidden=[32,32,32] algo.critic_state_hidden=[32] "
+        "algo.critic_action_hidden=[32] algo.critic_joint_hidden=[32] algo.batch_size=32 "
+        "algo.learning_starts=64 algo.buffer_size=1000 algo.compile=false "
+        "train.final_eval_episodes=4")
+
+
+def test_a_pace_check_times_both_sides_and_stops_the_solo_one(tmp_path) -> None:
+    pace = load_benchmark("pace_check")
+    out, record_file = tmp_path / "pace", tmp_path / "pace.json"
+    argv = ["--members", "2", "--solo-runs", "4", "--steps", "200", "--extra", TINY,
+            "--out", str(out), "--json", str(record_file)]
+    record = pace.main(argv)
+    assert json.loads(record_file.read_text()) == record
+    assert record["population_member_steps_per_s"] == pytest.approx(
+        2 * 200 / record["population_wall_s"], rel=1e-2)
+    runs = record["solo_runs"]
+    assert runs and [r["seed"] for r in runs] == list(range(len(runs)))  # in start order
+    for r in runs:
+        assert (out / "local" / r["run"] / "final_eval.csv").exists() and r["wall_s"] > 0
+    assert record["solo_steps_per_s"] == pytest.approx(
+        200 * len(runs) / sum(r["wall_s"] for r in runs), rel=1e-2)
+    assert record["population_over_solo_per_core"] == pytest.approx(
+        record["population_member_steps_per_s"] / record["solo_steps_per_s"], rel=1e-2)
+    # every seed on both sides compared: equal episodes, or the step where they part
+    assert set(record["same_as_solo"]) == {str(r["seed"]) for r in runs if r["seed"] < 2}
+    for v in record["same_as_solo"].values():
+        assert v == "same" or 0 < v <= 200
+    # no solo run is left training once the check has returned
+    left = subprocess.run(["pgrep", "-f", f"hydra.sweep.dir={out}/local"],
+                          capture_output=True, text=True).stdout
+    assert left == ""
+    # these overrides name run dirs past 255 bytes: cut (egac/run_names.py), and read by
+    # egac.analysis with their full overrides, on both sides
+    for side, n in (("population", 2), ("local", len(runs))):
+        data = analysis.load(out / side)
+        finished = data.runs[[(Path(p) / "final_eval.csv").exists()
+                              for p in data.runs["path"]]]
+        assert len(finished) >= n
+        for row in finished.itertuples():
+            assert len(row.run.encode()) <= NAME_MAX and "train.final_eval_episodes=4" in \
+                row.overrides and f"seed={row.seed}" in row.overrides
+    with pytest.raises(SystemExit, match="already there"):
+        pace.main(argv)  # never trains over an earlier check's runs
