@@ -127,8 +127,8 @@ def in_precision(fn: Fn, precision: str, device: torch.device | str) -> Fn:
 def native_bf16(device: torch.device | str) -> bool:
     """Whether ``device`` multiplies bfloat16 matrices in hardware: a CPU with AMX tiles or
     AVX-512 BF16, a CUDA GPU of compute capability 8.0 or more (Ampere and later). Elsewhere
-    (an AVX2-only CPU, say) bf16 products are emulated and run several times slower than
-    float32 ones."""
+    (an AVX2-only CPU, say) bf16 products are emulated: 12-20× slower than float32 ones on
+    a Zen 1 EPYC, ~60× on a Zen 3 (benchmarks/RESULTS.md)."""
     device = torch.device(device)
     if device.type == "cuda":
         return torch.cuda.get_device_capability(device) >= (8, 0)
@@ -148,9 +148,10 @@ def precision_warning(precision: str, device: torch.device | str) -> str | None:
             else f"this CPU ({torch.backends.cpu.get_cpu_capability()}, no AMX or "
                  "AVX-512 BF16)")
     return (f"algo.precision=bf16 on {name}: its bf16 matrix products are emulated, "
-            "several times slower than float32 ones (benchmarks/RESULTS.md, \"bf16 without "
-            "bf16 hardware\"); the run is correct, only slow. Use algo.precision=fp32 here, "
-            "bf16 on a CPU with AMX or a GPU from Ampere on")
+            "tens of times slower than float32 ones (12-60× on the AVX2 CPUs measured, "
+            "benchmarks/RESULTS.md \"bf16 without bf16 hardware\"); the run is correct, only "
+            "slow. Use algo.precision=fp32 here, bf16 on a CPU with AMX or AVX-512 BF16 or a "
+            "GPU from Ampere on")
 
 
 def _checked(precision: str) -> str:
