@@ -23,7 +23,10 @@ first one is waited for (said in the output: it then ran its end alone).
 
 Each member that a solo run repeats (same seed) is compared with it, episode by episode
 (``compare_sweeps.first_difference``): "same" means the population learned what the
-solo run learned bit for bit; a step says where rounding made them part.
+solo run learned bit for bit; a step says where rounding made them part. And what both
+learned: steps to the return threshold and final-10% return per seed and on average
+(``bench_sweep.run_table``; a handful of seeds, not a statistical comparison: that is
+``bench_sweep.py``'s and ``ab_commits.py``'s).
 
     python benchmarks/pace_check.py [--members 8] [--solo-runs 12] [--steps 20000]
         [--algo egac] [--precision fp32|bf16] [--solo-precision fp32]
@@ -48,9 +51,10 @@ from omegaconf import OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from bench_sweep import THRESHOLD, run_table
 from compare_sweeps import first_difference
 
-from egac import provenance
+from egac import analysis, provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 PRECISIONS = ("fp32", "bf16")
@@ -112,6 +116,28 @@ def same_learning(population: Path, local: Path, runs: list[dict[str, Any]]) -> 
                                 pd.read_csv(local / run["run"] / "episodes.csv"))
         out[str(run["seed"])] = "same" if step is None else int(step)
     return out
+
+
+def learning(population: Path, local: Path, runs: list[dict[str, Any]],
+             threshold: float = THRESHOLD) -> dict[str, Any]:
+    """Per seed both sides trained, what each side's run learned: the steps until a group of
+    4 episodes first averages a return ≥ ``threshold`` (censored: never) and the final-10%
+    return (``bench_sweep.run_table``), and both sides' means over those seeds."""
+    finished = {r["run"] for r in runs}
+    tables = {}
+    for side, sweep in (("population", population), ("solo", local)):
+        t = run_table(analysis.load(sweep), threshold)
+        if side == "solo":
+            t = t[t["run"].isin(finished)]
+        tables[side] = t.set_index("seed")
+    seeds = sorted(set(tables["population"].index) & set(tables["solo"].index))
+    per_seed = {str(seed): {side: {"steps": float(t.loc[seed, "steps"]),
+                                   "censored": bool(t.loc[seed, "censored"]),
+                                   "final_return": float(t.loc[seed, "final_return"])}
+                            for side, t in tables.items()} for seed in seeds}
+    means = {side: {v: float(t.loc[seeds, v].mean()) for v in ("steps", "final_return")}
+             for side, t in tables.items()} if seeds else {}
+    return {"threshold": threshold, "per_seed": per_seed, "mean": means}
 
 
 def stop(proc: subprocess.Popen) -> None:
@@ -185,6 +211,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         "waited_for_first_solo_run": waited, "solo_side_ran_out_of_seeds": solo_ran_out,
         "population_over_solo_per_core": round(pop_pace / solo_pace, 3),
         "same_as_solo": same_learning(out / "population", out / "local", runs),
+        "learning": learning(out / "population", out / "local", runs),
     }
 
 
@@ -220,6 +247,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print("same episodes as the solo run of its seed: "
           + (", ".join(f"seed {s}: {v if v == 'same' else f'parts at step {v}'}"
                        for s, v in record["same_as_solo"].items()) or "no seed on both sides"))
+    for side, m in record["learning"]["mean"].items():
+        print(f"{side}: steps to {THRESHOLD} {m['steps']:,.0f}, final-10% return "
+              f"{m['final_return']:.3f} (means over the seeds both sides trained)")
     if args.json:
         args.json.write_text(json.dumps(record, indent=1))
     return record

@@ -41,6 +41,18 @@ def test_a_pace_check_times_both_sides_and_stops_the_solo_one(tmp_path) -> None:
     assert set(record["same_as_solo"]) == {str(r["seed"]) for r in runs if r["seed"] < 2}
     for v in record["same_as_solo"].values():
         assert v == "same" or 0 < v <= 200
+    # what both sides learned, per seed both trained, as egac.analysis reads each run
+    learned = record["learning"]
+    assert set(learned["per_seed"]) == set(record["same_as_solo"])
+    for seed, sides in learned["per_seed"].items():
+        for side, sweep in (("population", out / "population"), ("solo", out / "local")):
+            t = analysis.steps_to_threshold(analysis.load(sweep), learned["threshold"])
+            row = t[t["seed"] == int(seed)].iloc[0]
+            assert sides[side]["steps"] == row["steps"]
+            assert sides[side]["censored"] == bool(row["censored"])
+    for side in ("population", "solo"):
+        assert learned["mean"][side]["steps"] == pytest.approx(
+            sum(v[side]["steps"] for v in learned["per_seed"].values()) / len(learned["per_seed"]))
     # no solo run is left training once the check has returned
     left = subprocess.run(["pgrep", "-f", f"hydra.sweep.dir={out}/local"],
                           capture_output=True, text=True).stdout
