@@ -131,11 +131,14 @@ def learning(population: Path, local: Path, runs: list[dict[str, Any]],
             t = t[t["run"].isin(finished)]
         tables[side] = t.set_index("seed")
     seeds = sorted(set(tables["population"].index) & set(tables["solo"].index))
-    per_seed = {str(seed): {side: {"steps": float(t.loc[seed, "steps"]),
+    def number(x: Any) -> float | None:  # JSON has no NaN: a run with no episode in its
+        return None if pd.isna(x) else float(x)  # final 10% has no final return
+
+    per_seed = {str(seed): {side: {"steps": number(t.loc[seed, "steps"]),
                                    "censored": bool(t.loc[seed, "censored"]),
-                                   "final_return": float(t.loc[seed, "final_return"])}
+                                   "final_return": number(t.loc[seed, "final_return"])}
                             for side, t in tables.items()} for seed in seeds}
-    means = {side: {v: float(t.loc[seeds, v].mean()) for v in ("steps", "final_return")}
+    means = {side: {v: number(t.loc[seeds, v].mean()) for v in ("steps", "final_return")}
              for side, t in tables.items()} if seeds else {}
     return {"threshold": threshold, "per_seed": per_seed, "mean": means}
 
@@ -154,7 +157,7 @@ def stop(proc: subprocess.Popen) -> None:
         pass
 
 
-def measure(args: argparse.Namespace) -> dict[str, Any]:
+def measure(args: argparse.Namespace, argv: list[str]) -> dict[str, Any]:
     out = args.out if args.out.is_absolute() else ROOT / args.out
     for side in ("population", "local"):
         if (out / side).exists():  # never train over an earlier check's runs
@@ -176,8 +179,9 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         if rc != 0:
             raise SystemExit(f"the population failed (exit {rc}); its log: "
                              f"{provenance.relative_path(logs['population'].name)}")
-        # The solo side out of seeds before the population ended: it idled meanwhile.
-        solo_ran_out = solo.poll() is not None
+        # The solo side ended before the population (out of seeds, or a run failed): it
+        # idled meanwhile.
+        solo_ended_early = solo.poll()
         waited = False
         while not finished_runs(out / "local") and solo.poll() is None:
             waited = True  # no solo run finished yet: wait for the first one
@@ -195,7 +199,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     return {
         "what": "pace check (benchmarks/pace_check.py): one population beside one joblib "
                 "worker running solo runs one after another, one per core, started together",
-        "command": "python benchmarks/pace_check.py " + shlex.join(sys.argv[1:]),
+        "command": "python benchmarks/pace_check.py " + shlex.join(argv),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "commit": provenance.code_version(), "machine": provenance.machine_summary(),
         "algo": args.algo, "members": args.members, "steps": args.steps,
@@ -208,7 +212,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         "population_wall_s": round(population_s, 1),
         "population_member_steps_per_s": round(pop_pace, 2),
         "solo_runs": runs, "solo_steps_per_s": round(solo_pace, 2),
-        "waited_for_first_solo_run": waited, "solo_side_ran_out_of_seeds": solo_ran_out,
+        "waited_for_first_solo_run": waited, "solo_side_ended_early_exit": solo_ended_early,
         "population_over_solo_per_core": round(pop_pace / solo_pace, 3),
         "same_as_solo": same_learning(out / "population", out / "local", runs),
         "learning": learning(out / "population", out / "local", runs),
@@ -232,7 +236,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = p.parse_args(argv)
     if args.members < 1 or args.solo_runs < 1 or args.steps < 1:
         p.error("--members, --solo-runs and --steps must be positive")
-    record = measure(args)
+    record = measure(args, sys.argv[1:] if argv is None else argv)
     print(f"\npopulation of {args.members} ({args.precision}): "
           f"{record['population_wall_s']:.0f} s, "
           f"{record['population_member_steps_per_s']:.1f} member-steps/s")
@@ -240,18 +244,20 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
           + ", ".join(f"{r['wall_s']:.0f}" for r in record["solo_runs"])
           + f" s, {record['solo_steps_per_s']:.1f} steps/s"
           + (" (waited for the first to finish)" if record["waited_for_first_solo_run"] else ""))
-    if record["solo_side_ran_out_of_seeds"]:
-        print(f"warning: the solo side trained all {args.solo_runs} seeds before the population "
-              "ended and then idled: queue more with --solo-runs")
+    if record["solo_side_ended_early_exit"] is not None:
+        print(f"warning: the solo side ended (exit {record['solo_side_ended_early_exit']}) "
+              f"before the population did and idled: queue more than {args.solo_runs} seeds "
+              "with --solo-runs, or see solo.log in --out")
     print(f"population / solo per core: {record['population_over_solo_per_core']:.3f}")
     print("same episodes as the solo run of its seed: "
           + (", ".join(f"seed {s}: {v if v == 'same' else f'parts at step {v}'}"
                        for s, v in record["same_as_solo"].items()) or "no seed on both sides"))
     for side, m in record["learning"]["mean"].items():
         print(f"{side}: steps to {THRESHOLD} {m['steps']:,.0f}, final-10% return "
-              f"{m['final_return']:.3f} (means over the seeds both sides trained)")
+              f"{m['final_return'] if m['final_return'] is None else round(m['final_return'], 3)}"
+              " (means over the seeds both sides trained)")
     if args.json:
-        args.json.write_text(json.dumps(record, indent=1))
+        args.json.write_text(json.dumps(record, indent=1, allow_nan=False))
     return record
 
 

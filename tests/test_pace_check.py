@@ -23,10 +23,14 @@ TINY = ("device=cpu train.checkpoint_interval=0 env.max_episode_steps=40 env.num
 def test_a_pace_check_times_both_sides_and_stops_the_solo_one(tmp_path) -> None:
     pace = load_benchmark("pace_check")
     out, record_file = tmp_path / "pace", tmp_path / "pace.json"
-    argv = ["--members", "2", "--solo-runs", "4", "--steps", "200", "--extra", TINY,
+    argv = ["--members", "2", "--solo-runs", "50", "--steps", "200", "--extra", TINY,
             "--out", str(out), "--json", str(record_file)]
     record = pace.main(argv)
     assert json.loads(record_file.read_text()) == record
+    assert record["command"] == "python benchmarks/pace_check.py " + " ".join(
+        a if " " not in a else f"'{a}'" for a in argv)  # what was run, not pytest's argv
+    # 50 seeds queued, more than can train while the population does: stopped, not ended
+    assert record["solo_side_ended_early_exit"] is None
     assert record["population_member_steps_per_s"] == pytest.approx(
         2 * 200 / record["population_wall_s"], rel=1e-2)
     runs = record["solo_runs"]
