@@ -22,10 +22,10 @@ machine's drift taken out. Where no solo run has finished when the population en
 first one is waited for (said in the output: it then ran its end alone).
 
 Each member that a solo run repeats (same seed) is compared with it, episode by episode
-(``compare_sweeps.first_difference``): "same" means the population learned what the
+(``compare_sweeps.compare``): "same" means the population learned what the
 solo run learned bit for bit; a step says where rounding made them part. And what both
 learned: steps to the return threshold and final-10% return per seed and on average
-(``bench_sweep.run_table``; a handful of seeds, not a statistical comparison: that is
+(the same comparison's per-run table; a handful of seeds, not a statistical comparison: that is
 ``bench_sweep.py``'s and ``ab_commits.py``'s).
 
     python benchmarks/pace_check.py [--members 8] [--solo-runs 12] [--steps 20000]
@@ -51,10 +51,10 @@ from omegaconf import OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_sweep import THRESHOLD, run_table
-from compare_sweeps import first_difference
+from bench_sweep import THRESHOLD
+from compare_sweeps import compare
 
-from egac import analysis, provenance
+from egac import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 PRECISIONS = ("fp32", "bf16")
@@ -103,44 +103,34 @@ def finished_runs(sweep_dir: Path) -> list[dict[str, Any]]:
     return runs
 
 
-def same_learning(population: Path, local: Path, runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """Per seed both sides trained: ``"same"`` where every episode is equal, else the step at
-    which the runs part (compare_sweeps.first_difference)."""
-    members = {seed_of(d): d for d in run_dirs(population)}
-    out: dict[str, Any] = {}
-    for run in runs:
-        m = members.get(run["seed"])
-        if m is None or not (m / "episodes.csv").exists():
-            continue
-        step = first_difference(pd.read_csv(m / "episodes.csv"),
-                                pd.read_csv(local / run["run"] / "episodes.csv"))
-        out[str(run["seed"])] = "same" if step is None else int(step)
-    return out
+def agreement(population: Path, local: Path, runs: list[dict[str, Any]],
+              threshold: float = THRESHOLD) -> dict[str, Any]:
+    """Per seed both sides trained (the finished solo ``runs``), through
+    ``compare_sweeps.compare``: ``same_as_solo``, ``"same"`` where every episode is equal,
+    else the step at which the runs part; and ``learning``, what each side's run learned
+    (the steps until a group of 4 episodes first averages a return ≥ ``threshold``,
+    censored: never; the final-10% return) and both sides' means over those seeds. The
+    solo run stopped mid-way is left out."""
+    cmp = compare(population, local, ("population", "solo"), threshold)
+    seeds = {r["seed"] for r in runs}
+    paired = [q for q in cmp["paired"] if q["seed"] in seeds]
+    shared = {q["seed"] for q in paired}
+    table = pd.DataFrame([r for r in cmp["per_run"] if r["seed"] in shared])
 
-
-def learning(population: Path, local: Path, runs: list[dict[str, Any]],
-             threshold: float = THRESHOLD) -> dict[str, Any]:
-    """Per seed both sides trained, what each side's run learned: the steps until a group of
-    4 episodes first averages a return ≥ ``threshold`` (censored: never) and the final-10%
-    return (``bench_sweep.run_table``), and both sides' means over those seeds."""
-    finished = {r["run"] for r in runs}
-    tables = {}
-    for side, sweep in (("population", population), ("solo", local)):
-        t = run_table(analysis.load(sweep), threshold)
-        if side == "solo":
-            t = t[t["run"].isin(finished)]
-        tables[side] = t.set_index("seed")
-    seeds = sorted(set(tables["population"].index) & set(tables["solo"].index))
     def number(x: Any) -> float | None:  # JSON has no NaN: a run with no episode in its
         return None if pd.isna(x) else float(x)  # final 10% has no final return
 
-    per_seed = {str(seed): {side: {"steps": number(t.loc[seed, "steps"]),
-                                   "censored": bool(t.loc[seed, "censored"]),
-                                   "final_return": number(t.loc[seed, "final_return"])}
-                            for side, t in tables.items()} for seed in seeds}
-    means = {side: {v: number(t.loc[seeds, v].mean()) for v in ("steps", "final_return")}
-             for side, t in tables.items()} if seeds else {}
-    return {"threshold": threshold, "per_seed": per_seed, "mean": means}
+    per_seed = {str(seed): {side: {"steps": number(row["steps"]),
+                                   "censored": bool(row["censored"]),
+                                   "final_return": number(row["final_return"])}
+                            for side, row in ((r["algo"], r) for r in table.to_dict("records")
+                                              if r["seed"] == seed)}
+                for seed in sorted(shared)}
+    means = {side: {v: number(g[v].mean()) for v in ("steps", "final_return")}
+             for side, g in table.groupby("algo")} if shared else {}
+    return {"same_as_solo": {str(q["seed"]): "same" if q["parts_at_step"] is None
+                             else int(q["parts_at_step"]) for q in paired},
+            "learning": {"threshold": threshold, "per_seed": per_seed, "mean": means}}
 
 
 def stop(proc: subprocess.Popen) -> None:
@@ -214,8 +204,7 @@ def measure(args: argparse.Namespace, argv: list[str]) -> dict[str, Any]:
         "solo_runs": runs, "solo_steps_per_s": round(solo_pace, 2),
         "waited_for_first_solo_run": waited, "solo_side_ended_early_exit": solo_ended_early,
         "population_over_solo_per_core": round(pop_pace / solo_pace, 3),
-        "same_as_solo": same_learning(out / "population", out / "local", runs),
-        "learning": learning(out / "population", out / "local", runs),
+        **agreement(out / "population", out / "local", runs),
     }
 
 
