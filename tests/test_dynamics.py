@@ -2,7 +2,10 @@
 
 import math
 
+import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from egac.sim import dynamics as dyn
 from egac.sim import kinematics as kin
@@ -122,3 +125,41 @@ def test_servo_holds_still_against_gravity():
     q = torch.tensor([[0.2, -0.3, 0.9]], dtype=torch.float64)
     q1, _ = dyn.physics_substeps(q, torch.zeros_like(q), q, None, P, 5e-3, 200)
     torch.testing.assert_close(q1, q, atol=1e-9, rtol=0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(1, 300), seed=st.integers(0, 2**31 - 1),
+       rk4=st.booleans(), sway=st.booleans(), servo=st.booleans(),
+       dtype=st.sampled_from([torch.float32, torch.float64]), scale=st.sampled_from([1.0, 40.0]))
+def test_the_numpy_physics_is_the_tensor_physics_bit_for_bit(n, seed, rk4, sway, servo, dtype,
+                                                              scale):
+    # The eager CPU path (dyn.NUMPY_MAX_ENVS) against the tensor loop it stands in for, on
+    # states far outside what an episode reaches too (torque limits and angle wraps hit).
+    g = torch.Generator().manual_seed(seed)
+    q, qd, qt = (scale * torch.randn(3, n, generator=g, dtype=dtype).T for _ in range(3))
+    g_vec = (torch.tensor([0.0, 0.0, -P.gravity], dtype=dtype)
+             + 3 * torch.randn(n, 3, generator=g, dtype=dtype)) if sway else None
+    args = (q, qd, qt, g_vec, P, 0.002, 5, "rk4" if rk4 else "semi_implicit_euler", servo)
+    assert dyn._on_numpy(q, qd, qt, g_vec)
+    on_numpy = dyn.physics_substeps(*args)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(dyn, "NUMPY_MAX_ENVS", 0)
+        assert not dyn._on_numpy(q, qd, qt, g_vec)
+        on_tensors = dyn.physics_substeps(*args)
+    for a, b in zip(on_numpy, on_tensors, strict=True):
+        assert a.shape == b.shape == (n, 3) and a.dtype == b.dtype == dtype
+        assert a.stride() == b.stride() == (1, n)  # (3, n) storage, as the next call wants
+        torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)
+
+
+def test_the_physics_takes_the_tensor_loop_where_numpy_cannot_stand_in():
+    q = torch.zeros(4, 3)
+    assert dyn._on_numpy(q, q, q, None)
+    assert not dyn._on_numpy(q.requires_grad_(), q, q, None)
+    assert not dyn._on_numpy(torch.zeros(4, 3), torch.zeros(4, 3, dtype=torch.float64),
+                             torch.zeros(4, 3), None)
+    assert not dyn._on_numpy(torch.zeros(4, 3, dtype=torch.bfloat16),
+                             torch.zeros(4, 3, dtype=torch.bfloat16),
+                             torch.zeros(4, 3, dtype=torch.bfloat16), None)
+    big = torch.zeros(dyn.NUMPY_MAX_ENVS + 1, 3)
+    assert not dyn._on_numpy(big, big, big, None)

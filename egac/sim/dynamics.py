@@ -24,6 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -168,6 +169,42 @@ class TorchOps:
 TORCH_OPS = TorchOps()
 
 
+class NumpyOps:
+    """:class:`TorchOps` on numpy arrays (the eager CPU path of :func:`physics_substeps`).
+
+    cos and sin are torch's own kernels on the same arrays (zero-copy views), one call per
+    array as :class:`TorchOps` makes them, so they round as the tensor path does; the
+    remainder is torch's float kernel written out (fmod, exact, moved into b's sign).
+    """
+
+    pi = torch.pi
+
+    @staticmethod
+    def cos_sin(*xs: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        ts = [torch.from_numpy(x) for x in xs]
+        return [torch.cos(t).numpy() for t in ts], [torch.sin(t).numpy() for t in ts]
+
+    @staticmethod
+    def remainder(a: np.ndarray, b: float) -> np.ndarray:
+        mod = np.fmod(a, b)
+        return np.where((mod != 0) & ((b < 0) != (mod < 0)), mod + b, mod)
+
+    @staticmethod
+    def clamp(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+        return np.clip(x, lo, hi)
+
+
+NUMPY_OPS = NumpyOps()
+
+NUMPY_MAX_ENVS = 4096
+"""Up to this many envs an eager CPU :func:`physics_substeps` runs its arithmetic on numpy
+arrays: the same float32 operations in the same order (``+ − × ÷`` are correctly rounded
+in both, a Python float operand is cast to the array's type first in both: torch's wrapped
+scalars, numpy 2's weak scalars, NEP 50), so the same bits, at a fraction of the dispatch
+cost of ~800 small torch calls per env step (``benchmarks/RESULTS.md`` "The eager
+physics on numpy arrays"). Past it torch's (multi-threaded) kernels run it."""
+
+
 def servo_rhs(p: ArmParams, qt: tuple, g: tuple | None, ops: Any,
               limits: tuple, servo: bool = True) -> Callable[..., tuple]:
     """``f(q1, q2, q3, q̇1, q̇2, q̇3) -> (q̈1, q̈2, q̈3)``: Eq. 31's forward dynamics under the
@@ -290,19 +327,38 @@ def physics_substeps(
 
     The loop runs on one contiguous ``(n,)`` tensor per joint (structure of arrays): the
     same equations as :func:`terms`, without stacking, so eager mode does few large ops
-    and the compiler can vectorise one fused loop.
+    and the compiler can vectorise one fused loop. Eager on the CPU with up to
+    :data:`NUMPY_MAX_ENVS` envs the same loop runs on numpy arrays (:class:`NumpyOps`),
+    bit for bit what the tensors give; the result is then two numpy-backed tensors.
     """
+    limits = tuple((-x, x) for x in p.torque_limit)
+    rk4 = integrator == "rk4"
+    if _on_numpy(q, qd, q_target, g_vec):
+        rows = [np.ascontiguousarray(x.numpy().T) for x in (q, qd, q_target)]
+        g_np = None if g_vec is None else tuple(np.ascontiguousarray(g_vec.numpy().T))
+        f_np = servo_rhs(p, tuple(rows[2]), g_np, NUMPY_OPS, limits, servo)
+        q_np, w_np = integrate(f_np, tuple(rows[0]), tuple(rows[1]), h, substeps, rk4)
+        return torch.from_numpy(np.stack(q_np)).T, torch.from_numpy(np.stack(w_np)).T
     qt = tuple(x.contiguous() for x in q_target.unbind(-1))
     g = None if g_vec is None else tuple(x.contiguous() for x in g_vec.unbind(-1))
-    limits = tuple((-x, x) for x in p.torque_limit)
     f = servo_rhs(p, qt, g, TORCH_OPS, limits, servo)
     q1, q2, q3 = (x.contiguous() for x in q.unbind(-1))
     w1, w2, w3 = (x.contiguous() for x in qd.unbind(-1))
-    (q1, q2, q3), (w1, w2, w3) = integrate(f, (q1, q2, q3), (w1, w2, w3), h, substeps,
-                                           integrator == "rk4")
+    (q1, q2, q3), (w1, w2, w3) = integrate(f, (q1, q2, q3), (w1, w2, w3), h, substeps, rk4)
     # Returned as (n, 3) views of (3, n) storage, so the next call's per-joint rows are
     # contiguous again (strided rows keep the compiler from vectorising the loop).
     return torch.stack((q1, q2, q3), 0).T, torch.stack((w1, w2, w3), 0).T
+
+
+def _on_numpy(*xs: Tensor | None) -> bool:
+    """Whether :func:`physics_substeps` runs on numpy arrays (:data:`NUMPY_MAX_ENVS`):
+    eager (not under ``torch.compile``), CPU, float32 or float64, no autograd, few envs."""
+    if torch.compiler.is_compiling():
+        return False
+    ts = [x for x in xs if x is not None]
+    return (ts[0].shape[0] <= NUMPY_MAX_ENVS and len({x.dtype for x in ts}) == 1
+            and ts[0].dtype in (torch.float32, torch.float64)
+            and all(x.device.type == "cpu" and not x.requires_grad for x in ts))
 
 
 def soa(x: Tensor) -> Tensor:
