@@ -191,7 +191,8 @@ class NumpyOps:
 
     @staticmethod
     def clamp(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
-        return np.clip(x, lo, hi)
+        # torch's clamp kernel, min(max(x, lo), hi), NaN kept (np.clip's wrapper is slower).
+        return np.minimum(np.maximum(x, lo), hi)
 
 
 NUMPY_OPS = NumpyOps()
