@@ -50,3 +50,33 @@ def test_tiny_run_writes_json_and_csv_records_with_every_field(bench, tmp_path, 
 def test_unknown_mode_is_refused(bench):
     with pytest.raises(SystemExit):
         bench.main(["--modes", "eager,jit"])
+
+
+def test_the_physics_a_b_times_both_paths_and_leaves_the_default_as_it_was(tmp_path,
+                                                                         monkeypatch):
+    from egac.sim import dynamics
+
+    ab = load_benchmark("ab_physics")
+    seen: list[int] = []
+    real = dynamics._on_numpy
+
+    def spy(*xs):
+        seen.append(dynamics.NUMPY_MAX_ENVS)
+        return real(*xs)
+
+    monkeypatch.setattr(dynamics, "_on_numpy", spy)
+    limit = dynamics.NUMPY_MAX_ENVS
+    out = tmp_path / "physics.json"
+    records = ab.main(["--num-envs", "1,3", "--rounds", "2", "--step-budget", "10",
+                       "--substeps", "2", "--json", str(out)])
+    assert limit == dynamics.NUMPY_MAX_ENVS
+    assert {10**9, 0} <= set(seen)  # both paths ran
+    assert [r["num_envs"] for r in records] == [1, 3]
+    for r in records:
+        assert len(r["numpy_ms_all"]) == len(r["tensor_ms_all"]) == 2
+        assert r["numpy_ms"] > 0 and r["tensor_ms"] > 0
+        assert r["speedup"] == pytest.approx(r["tensor_ms"] / r["numpy_ms"])
+        assert r["on_numpy_by_default"]
+    saved = json.loads(out.read_text())
+    assert saved["records"] == records and saved["numpy_max_envs"] == limit
+    assert saved["command"].startswith("python benchmarks/ab_physics.py --num-envs 1,3")
