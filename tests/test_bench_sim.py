@@ -52,31 +52,40 @@ def test_unknown_mode_is_refused(bench):
         bench.main(["--modes", "eager,jit"])
 
 
-def test_the_physics_a_b_times_both_paths_and_leaves_the_default_as_it_was(tmp_path,
-                                                                         monkeypatch):
+def test_the_eager_a_b_times_both_sides_of_each_part_and_restores_the_defaults(tmp_path,
+                                                                             monkeypatch):
+    from egac.algos import base, sac
     from egac.sim import dynamics
 
-    ab = load_benchmark("ab_physics")
-    seen: list[int] = []
-    real = dynamics._on_numpy
+    ab = load_benchmark("ab_eager")
+    limits: list[int] = []
+    real_on_numpy, real_grads = dynamics._on_numpy, base.grads_and_value
 
     def spy(*xs):
-        seen.append(dynamics.NUMPY_MAX_ENVS)
-        return real(*xs)
+        limits.append(dynamics.NUMPY_MAX_ENVS)
+        return real_on_numpy(*xs)
 
     monkeypatch.setattr(dynamics, "_on_numpy", spy)
-    limit = dynamics.NUMPY_MAX_ENVS
-    out = tmp_path / "physics.json"
-    records = ab.main(["--num-envs", "1,3", "--rounds", "2", "--step-budget", "10",
+    defaults = (dynamics.NUMPY_MAX_ENVS, base.grads_and_value, sac.grads_and_value, sac.vjp_of)
+    calls: list[str] = []
+    monkeypatch.setattr(ab, "_torch_func_grads",
+                        lambda *a, **k: calls.append("torch.func") or real_grads(*a, **k))
+    out = tmp_path / "eager.json"
+    records = ab.main(["--num-envs", "1,3", "--algos", "ddpg,sac", "--widths", "8",
+                       "--rounds", "2", "--updates", "1", "--step-budget", "10",
                        "--substeps", "2", "--json", str(out)])
-    assert limit == dynamics.NUMPY_MAX_ENVS
-    assert {10**9, 0} <= set(seen)  # both paths ran
-    assert [r["num_envs"] for r in records] == [1, 3]
+    assert defaults == (dynamics.NUMPY_MAX_ENVS, base.grads_and_value, sac.grads_and_value,
+                        sac.vjp_of)
+    assert {10**9, 0} <= set(limits)  # both physics paths ran
+    assert calls  # the old gradients ran on the torch.func side
+    assert [(r["part"], r.get("num_envs"), r.get("algo")) for r in records] == [
+        ("physics", 1, None), ("physics", 3, None), ("update", None, "ddpg"),
+        ("update", None, "sac")]
     for r in records:
-        assert len(r["numpy_ms_all"]) == len(r["tensor_ms_all"]) == 2
-        assert r["numpy_ms"] > 0 and r["tensor_ms"] > 0
-        assert r["speedup"] == pytest.approx(r["tensor_ms"] / r["numpy_ms"])
-        assert r["on_numpy_by_default"]
+        assert len(r["new_ms_all"]) == len(r["old_ms_all"]) == 2
+        assert r["new_ms"] > 0 and r["old_ms"] > 0
+        assert r["speedup"] == pytest.approx(r["old_ms"] / r["new_ms"])
+    assert all(r["on_numpy_by_default"] for r in records[:2])
     saved = json.loads(out.read_text())
-    assert saved["records"] == records and saved["numpy_max_envs"] == limit
-    assert saved["command"].startswith("python benchmarks/ab_physics.py --num-envs 1,3")
+    assert saved["records"] == records and saved["numpy_max_envs"] == dynamics.NUMPY_MAX_ENVS
+    assert saved["command"].startswith("python benchmarks/ab_eager.py --num-envs 1,3")

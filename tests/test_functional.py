@@ -20,7 +20,7 @@ from torch import Tensor
 
 from egac.algos import DDPG, SAC, TD3, DDPGConfig, SACConfig, TD3Config
 from egac.algos.egac import EgAC, EgACConfig
-from egac.algos.functional import Adam, adam_step, realized
+from egac.algos.functional import Adam, adam_step, grads_and_value, realized, vjp_of
 from egac.algos.guide import ARCConfig
 from egac.buffer import Batch
 
@@ -324,3 +324,51 @@ def test_an_error_while_the_compiled_update_runs_is_raised_not_rerun() -> None:
         agent.update(batch(0), 100)
     assert agent._step.compiled  # still compiled: not silently switched off
     assert all(torch.equal(v, state(agent)[k]) for k, v in before.items())
+
+
+def test_eager_gradients_by_plain_autograd_are_torch_funcs_bit_for_bit() -> None:
+    # The eager update's gradients (grads_and_value, vjp_of) against torch.func's, on a
+    # small network with dropout (the same mask drawn on both sides), a pytree of
+    # parameters with one that nothing depends on, and a loss of two tensor arguments.
+    from torch.func import functional_call, grad_and_value, vjp
+
+    net = torch.nn.Sequential(torch.nn.Linear(5, 16), torch.nn.ReLU(), torch.nn.Dropout(0.5),
+                              torch.nn.Linear(16, 2))
+    params = {n: p.detach() for n, p in net.named_parameters()}
+    params["unused"] = torch.randn(3)
+    x = torch.randn(32, 5)
+
+    def loss(ps: dict[str, Tensor], scale: Tensor) -> Tensor:
+        ps = {k: v for k, v in ps.items() if k != "unused"}
+        return (functional_call(net, ps, (x,)).tanh() * scale).square().mean()
+
+    scale = torch.tensor(1.7)
+    for argnums in (0, (0, 1)):
+        torch.manual_seed(3)
+        want_g, want_v = grad_and_value(loss, argnums=argnums)(params, scale)
+        torch.manual_seed(3)
+        got_g, got_v = grads_and_value(loss, params, scale, argnums=argnums)
+        assert torch.equal(got_v, want_v) and not got_v.requires_grad
+        want, got = (want_g, got_g) if argnums == 0 else (want_g[0], got_g[0])
+        assert want.keys() == got.keys()
+        assert all(torch.equal(got[k], want[k]) for k in want)
+        assert torch.equal(got["unused"], torch.zeros(3))
+        if argnums != 0:
+            assert torch.equal(got_g[1], want_g[1])
+
+    def policy(ps: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        out = functional_call(net, {k: v for k, v in ps.items() if k != "unused"}, (x,))
+        return out.tanh(), out.square().sum(-1)
+
+    torch.manual_seed(4)
+    (want_a, want_b), want_pull = vjp(policy, params)
+    torch.manual_seed(4)
+    (got_a, got_b), got_pull = vjp_of(policy, params)
+    assert torch.equal(got_a, want_a) and torch.equal(got_b, want_b)
+    cts = (torch.randn(32, 2), torch.randn(32))
+    (want,), (got,) = want_pull(cts), got_pull(cts)
+    assert all(torch.equal(got[k], want[k]) for k in want)
+    # A loss that depends on none of them (an actor loss through a detached transform).
+    grads, value = grads_and_value(lambda ps: x.sum(), params)
+    assert all(torch.equal(g, torch.zeros_like(params[k])) for k, g in grads.items())
+    assert torch.equal(value, x.sum())

@@ -37,7 +37,7 @@ from typing import Any, ClassVar, Protocol, TypeVar
 
 import torch
 from torch import Tensor, nn
-from torch.func import functional_call, grad_and_value
+from torch.func import functional_call
 
 from egac.algos.functional import (
     PRECISIONS,
@@ -45,6 +45,7 @@ from egac.algos.functional import (
     Step,
     adam_step,
     detached,
+    grads_and_value,
     in_precision,
     mode,
 )
@@ -358,11 +359,12 @@ class OffPolicyLearner(Learner):
 
     def gradient_step(self, net: str, loss: Callable[[Callable[..., Any]], Tensor]) -> Tensor:
         """One Adam step of network ``net`` on ``loss(f)``, ``f`` the network as a function
-        of its parameters (∇ by :func:`torch.func.grad_and_value`); the detached loss."""
+        of its parameters (∇ by :func:`~egac.algos.functional.grads_and_value`:
+        ``torch.func.grad_and_value`` compiled, plain autograd eager); the detached loss."""
         opt: Adam = getattr(self, f"{net}_opt")
         state, names = opt.tensors(), self.param_names[net]
-        grads, value = grad_and_value(
-            lambda params: loss(self.as_function(net, params)))(detached(names, state[0]))
+        grads, value = grads_and_value(
+            lambda params: loss(self.as_function(net, params)), detached(names, state[0]))
         adam_step(opt, state, [grads[n] for n in names])
         return value.detach()
 

@@ -40,7 +40,8 @@ from typing import Any, TypeVar
 
 import torch
 from torch import Tensor
-from torch.utils._pytree import tree_map
+from torch.func import grad_and_value, vjp
+from torch.utils._pytree import tree_flatten, tree_map, tree_unflatten
 
 log = logging.getLogger(__name__)
 
@@ -246,6 +247,67 @@ def adam_step(opt: Adam, state: tuple[list[Tensor], list[Tensor], list[Tensor], 
             corrections[p.dtype] = bias_corrections(opt.lr, step, (b1, b2), p.dtype)
         step_size, bc2_sqrt = corrections[p.dtype]
         p.sub_(step_size * (m / (v.sqrt() / bc2_sqrt).add_(opt.eps)))
+
+
+def grads_and_value(fn: Callable[..., Tensor], *args: Any, argnums: int | tuple[int, ...] = 0
+                    ) -> tuple[Any, Tensor]:
+    """``torch.func.grad_and_value(fn, argnums)(*args)``: the gradient of the scalar
+    ``fn(*args)`` with respect to the ``argnums`` arguments (tensors or pytrees of them;
+    zeros where it does not depend on one) and its value, detached.
+
+    Under ``torch.compile`` it is ``grad_and_value`` itself, the form the compiler captures
+    whole. Eager it is plain autograd on leaf copies of those arguments: the same backward
+    formulas through the same engine, so the same bits (tests/test_functional.py), without
+    ``torch.func``'s wrapper around every tensor of the loss, which costs as much again as
+    the update's own ops on the small networks an eager update runs (benchmarks/RESULTS.md
+    "The eager update by plain autograd").
+    """
+    if torch.compiler.is_compiling():
+        return grad_and_value(fn, argnums=argnums)(*args)
+    nums = (argnums,) if isinstance(argnums, int) else argnums
+    args = tuple(tree_map(_leaf, a) if i in nums else a for i, a in enumerate(args))
+    wrt = [args[i] for i in nums]
+    with torch.enable_grad():
+        value = fn(*args)
+        flat, spec = tree_flatten(wrt)
+        grads = tree_unflatten(_grads([value], flat, None), spec)
+    return (grads[0] if isinstance(argnums, int) else tuple(grads)), value.detach()
+
+
+def vjp_of(fn: Callable[..., Any], *primals: Any) -> tuple[Any, Callable[[Any], tuple]]:
+    """``torch.func.vjp(fn, *primals)``: ``fn``'s outputs (detached) and the function that
+    takes their cotangents to the primals'. Compiled as it is; eager by plain autograd, as
+    :func:`grads_and_value` and for the same reason."""
+    if torch.compiler.is_compiling():
+        return vjp(fn, *primals)
+    primals = tuple(tree_map(_leaf, p) for p in primals)
+    with torch.enable_grad():
+        out = fn(*primals)
+    flat_out, _ = tree_flatten(out)
+    flat_in, spec = tree_flatten(list(primals))
+
+    def pull(cotangents: Any) -> tuple:
+        flat_ct, _ = tree_flatten(cotangents)
+        return tuple(tree_unflatten(_grads(flat_out, flat_in, flat_ct), spec))
+
+    return tree_map(lambda t: t.detach() if isinstance(t, Tensor) else t, out), pull
+
+
+def _grads(outputs: list[Tensor], inputs: list[Tensor], cotangents: list[Tensor] | None
+           ) -> list[Tensor]:
+    """∂(outputs · cotangents)/∂inputs by autograd, zeros for inputs nothing depends on
+    (as ``torch.func`` gives them), also where no output depends on any input."""
+    pairs = [(o, None if cotangents is None else cotangents[i])
+             for i, o in enumerate(outputs) if o.requires_grad]
+    if not pairs:
+        return [torch.zeros_like(t) for t in inputs]
+    outs, cts = zip(*pairs, strict=True)
+    return list(torch.autograd.grad(outs, inputs, None if cotangents is None else cts,
+                                    allow_unused=True, materialize_grads=True))
+
+
+def _leaf(t: Any) -> Any:
+    return t.detach().requires_grad_() if isinstance(t, Tensor) else t
 
 
 def detached(names: list[str], params: list[Tensor]) -> dict[str, Tensor]:

@@ -22,10 +22,10 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
-from torch.func import functional_call, grad_and_value, vjp
+from torch.func import functional_call
 
 from egac.algos.base import OffPolicyConfig, OffPolicyLearner
-from egac.algos.functional import Adam, adam_step, detached
+from egac.algos.functional import Adam, adam_step, detached, grads_and_value, vjp_of
 from egac.algos.td3 import ActionTransform
 from egac.buffer import Batch
 from egac.checks import check
@@ -197,15 +197,16 @@ class SAC(OffPolicyLearner):
         def policy(ap: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
             return self.mixed(functional_call)(self.actor, ap, (obs,), {"eps": eps_pi})
 
-        (action_pi, log_prob_raw), policy_vjp = vjp(policy, aparams)
+        (action_pi, log_prob_raw), policy_vjp = vjp_of(policy, aparams)
         log_prob_pi = log_prob_raw + self._log_scale
 
         metrics: dict[str, Tensor] = {}
         ent_coef = self.log_ent_coef.detach().exp()
         if self.ent_coef_opt is not None:
             ent_state = self.ent_coef_opt.tensors()
-            g_ent, loss_ent = grad_and_value(compute_loss_ent_coef)(
-                ent_state[0][0].detach(), log_prob_pi.detach(), self.target_entropy)
+            g_ent, loss_ent = grads_and_value(
+                compute_loss_ent_coef, ent_state[0][0].detach(), log_prob_pi.detach(),
+                self.target_entropy)
             adam_step(self.ent_coef_opt, ent_state, [g_ent])
             metrics["ent_coef_loss"] = loss_ent.detach()
 
@@ -226,8 +227,8 @@ class SAC(OffPolicyLearner):
                 a = transform(obs, a, *tin)  # the guide's blend; log π stays the sample's
             return compute_loss_pi(critic, obs, a, lp + self._log_scale, ent_coef)
 
-        (g_action, g_log_prob), value_pi = grad_and_value(loss_pi, argnums=(0, 1))(
-            action_pi.detach(), log_prob_raw.detach())
+        (g_action, g_log_prob), value_pi = grads_and_value(
+            loss_pi, action_pi.detach(), log_prob_raw.detach(), argnums=(0, 1))
         (grads_pi,) = policy_vjp((g_action, g_log_prob))
         adam_step(self.actor_opt, actor_state, [grads_pi[n] for n in a_names])
 
