@@ -258,9 +258,8 @@ def grads_and_value(fn: Callable[..., Tensor], *args: Any, argnums: int | tuple[
     Under ``torch.compile`` it is ``grad_and_value`` itself, the form the compiler captures
     whole. Eager it is plain autograd on leaf copies of those arguments: the same backward
     formulas through the same engine, so the same bits (tests/test_functional.py), without
-    ``torch.func``'s wrapper around every tensor of the loss, which costs as much again as
-    the update's own ops on the small networks an eager update runs (benchmarks/RESULTS.md
-    "The eager update by plain autograd").
+    ``torch.func``'s wrapper around every tensor of the loss: an eager update 1.1-1.4× as
+    fast (benchmarks/ab_eager.py; RESULTS.md "Eager paths without the dispatch overhead").
     """
     if torch.compiler.is_compiling():
         return grad_and_value(fn, argnums=argnums)(*args)

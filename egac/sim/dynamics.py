@@ -201,9 +201,10 @@ NUMPY_MAX_ENVS = 4096
 """Up to this many envs an eager CPU :func:`physics_substeps` runs its arithmetic on numpy
 arrays: the same float32 operations in the same order (``+ − × ÷`` are correctly rounded
 in both, a Python float operand is cast to the array's type first in both: torch's wrapped
-scalars, numpy 2's weak scalars, NEP 50), so the same bits, at a fraction of the dispatch
-cost of ~800 small torch calls per env step (``benchmarks/RESULTS.md`` "The eager
-physics on numpy arrays"). Past it torch's (multi-threaded) kernels run it."""
+scalars, numpy 2's weak scalars, NEP 50), so the same bits, without the dispatch cost of
+~800 small torch calls per env step: about half the time per step up to 64 envs
+(``benchmarks/ab_eager.py``; RESULTS.md "Eager paths without the dispatch overhead").
+Past it torch's (multi-threaded) kernels run it."""
 
 
 def servo_rhs(p: ArmParams, qt: tuple, g: tuple | None, ops: Any,
