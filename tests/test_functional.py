@@ -372,3 +372,18 @@ def test_eager_gradients_by_plain_autograd_are_torch_funcs_bit_for_bit() -> None
     grads, value = grads_and_value(lambda ps: x.sum(), params)
     assert all(torch.equal(g, torch.zeros_like(params[k])) for k, g in grads.items())
     assert torch.equal(value, x.sum())
+
+
+def test_the_eager_gradients_under_vmap_are_torch_funcs() -> None:
+    # Inside a torch.func transform (members stacked under vmap) the helper is torch.func's
+    # grad_and_value itself: plain autograd cannot run there.
+    from torch.func import grad_and_value, vmap
+
+    w, x = torch.randn(4, 3), torch.randn(4, 3)
+
+    def loss(w: Tensor, x: Tensor) -> Tensor:
+        return (w * x).sin().sum()
+
+    got_g, got_v = vmap(lambda w, x: grads_and_value(loss, w, x))(w, x)
+    want_g, want_v = vmap(grad_and_value(loss))(w, x)
+    assert torch.equal(got_g, want_g) and torch.equal(got_v, want_v)

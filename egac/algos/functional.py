@@ -40,6 +40,7 @@ from typing import Any, TypeVar
 
 import torch
 from torch import Tensor
+from torch._C._functorch import maybe_current_level
 from torch.func import grad_and_value, vjp
 from torch.utils._pytree import tree_flatten, tree_map, tree_unflatten
 
@@ -256,12 +257,13 @@ def grads_and_value(fn: Callable[..., Tensor], *args: Any, argnums: int | tuple[
     zeros where it does not depend on one) and its value, detached.
 
     Under ``torch.compile`` it is ``grad_and_value`` itself, the form the compiler captures
-    whole. Eager it is plain autograd on leaf copies of those arguments: the same backward
-    formulas through the same engine, so the same bits (tests/test_functional.py), without
-    ``torch.func``'s wrapper around every tensor of the loss: an eager update 1.1-1.4× as
-    fast (benchmarks/ab_eager.py; RESULTS.md "Eager paths without the dispatch overhead").
+    whole (and so inside a ``torch.func`` transform). Eager it is plain autograd on leaf
+    copies of those arguments: the same backward formulas through the same engine, so the
+    same bits (tests/test_functional.py), without ``torch.func``'s wrapper around every
+    tensor of the loss: an eager update 1.1-1.4× as fast (benchmarks/ab_eager.py;
+    RESULTS.md "Eager paths without the dispatch overhead").
     """
-    if torch.compiler.is_compiling():
+    if _traced():
         return grad_and_value(fn, argnums=argnums)(*args)
     nums = (argnums,) if isinstance(argnums, int) else argnums
     args = tuple(tree_map(_leaf, a) if i in nums else a for i, a in enumerate(args))
@@ -277,7 +279,7 @@ def vjp_of(fn: Callable[..., Any], *primals: Any) -> tuple[Any, Callable[[Any], 
     """``torch.func.vjp(fn, *primals)``: ``fn``'s outputs (detached) and the function that
     takes their cotangents to the primals'. Compiled as it is; eager by plain autograd, as
     :func:`grads_and_value` and for the same reason."""
-    if torch.compiler.is_compiling():
+    if _traced():
         return vjp(fn, *primals)
     primals = tuple(tree_map(_leaf, p) for p in primals)
     with torch.enable_grad():
@@ -290,6 +292,12 @@ def vjp_of(fn: Callable[..., Any], *primals: Any) -> tuple[Any, Callable[[Any], 
         return tuple(tree_unflatten(_grads(flat_out, flat_in, flat_ct), spec))
 
     return tree_map(lambda t: t.detach() if isinstance(t, Tensor) else t, out), pull
+
+
+def _traced() -> bool:
+    """Under ``torch.compile``, or inside a ``torch.func`` transform (``vmap`` over stacked
+    members, say), where plain autograd cannot stand in for ``torch.func``."""
+    return torch.compiler.is_compiling() or maybe_current_level() is not None
 
 
 def _grads(outputs: list[Tensor], inputs: list[Tensor], cotangents: list[Tensor] | None
