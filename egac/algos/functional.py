@@ -80,11 +80,15 @@ def bias_corrections(lr: float | Tensor, step: Tensor, betas: tuple[float, float
                      dtype: torch.dtype) -> tuple[Tensor, Tensor]:
     """Adam's ``lr / (1 − β₁ᵗ)`` and ``√(1 − β₂ᵗ)`` for the step count(s) ``step`` (already
     counted; one, or ``(K,)`` with ``lr (K,)``), computed in float64 as Adam's Python floats
-    are, cast to ``dtype`` and :func:`realized`, so a compiled update computes them once."""
+    are, cast to ``dtype`` and :func:`realized`, so a compiled update computes them once.
+    Uncompiled they are copied instead, which is what :func:`realized` does there: a call of
+    the custom op costs ~25 µs more than the copy, and the first one in a process imports
+    ``torch._dynamo`` (~1 s) even where nothing is compiled."""
     b1, b2 = betas
     t64 = step.to(torch.float64)
-    return (realized((lr / (1.0 - b1 ** t64)).to(dtype)),
-            realized((1.0 - b2 ** t64).sqrt().to(dtype)))
+    once = realized if torch.compiler.is_compiling() else Tensor.clone
+    return (once((lr / (1.0 - b1 ** t64)).to(dtype)),
+            once((1.0 - b2 ** t64).sqrt().to(dtype)))
 
 
 def compute_dtype(precision: str) -> torch.dtype:
