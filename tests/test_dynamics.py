@@ -7,6 +7,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from egac.numerics import flush_denormal_scope
 from egac.sim import dynamics as dyn
 from egac.sim import kinematics as kin
 from egac.sim.config import DynamicsConfig, ServoConfig
@@ -163,3 +164,21 @@ def test_the_physics_takes_the_tensor_loop_where_numpy_cannot_stand_in():
                              torch.zeros(4, 3, dtype=torch.bfloat16), None)
     big = torch.zeros(dyn.NUMPY_MAX_ENVS + 1, 3)
     assert not dyn._on_numpy(big, big, big, None)
+
+
+@pytest.mark.parametrize("flush", [False, True])
+@pytest.mark.parametrize("scale", [1e-38, 1e-40])
+def test_the_numpy_physics_flushes_subnormals_as_the_tensor_loop_does(flush, scale):
+    # Training runs with flush_denormal on (egac/numerics.py): the CPU's FTZ/DAZ flags apply
+    # to numpy's arithmetic as to torch's, so the two paths stay equal on subnormal states.
+    g = torch.Generator().manual_seed(0)
+    q, qd, qt = (scale * torch.randn(3, 50, generator=g).T for _ in range(3))
+    with flush_denormal_scope(flush):  # the mode the calling thread had is restored
+        on_numpy = dyn.physics_substeps(q, qd, qt, None, P, 0.002, 5)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(dyn, "NUMPY_MAX_ENVS", 0)
+            on_tensors = dyn.physics_substeps(q, qd, qt, None, P, 0.002, 5)
+    subnormal = [((x != 0) & (x.abs() < torch.finfo(x.dtype).tiny)).any() for x in on_numpy]
+    assert any(subnormal) != flush  # the inputs reach subnormals unless flushed
+    for a, b in zip(on_numpy, on_tensors, strict=True):
+        assert torch.equal(a, b)
