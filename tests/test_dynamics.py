@@ -164,6 +164,20 @@ def test_the_physics_takes_the_tensor_loop_where_numpy_cannot_stand_in():
                              torch.zeros(4, 3, dtype=torch.bfloat16), None)
     big = torch.zeros(dyn.NUMPY_MAX_ENVS + 1, 3)
     assert not dyn._on_numpy(big, big, big, None)
+    one = torch.zeros(3)  # outside the documented (n, 3)
+    assert not dyn._on_numpy(one, one, one, None)
+    # Under a torch.func transform or forward-mode AD the tensors carry what numpy drops.
+    seen = []
+    torch.func.vmap(lambda x: seen.append(dyn._on_numpy(x, x, x, None)) or x)(
+        torch.zeros(2, 4, 3))
+    with torch.autograd.forward_ad.dual_level():
+        dual = torch.autograd.forward_ad.make_dual(torch.zeros(4, 3), torch.ones(4, 3))
+        plain = torch.zeros(4, 3)
+        seen.append(dyn._on_numpy(dual, plain, plain, None))
+        tangent = torch.autograd.forward_ad.unpack_dual(
+            dyn.physics_substeps(dual, torch.zeros(4, 3), torch.ones(4, 3), None, P, 0.002,
+                                 2)[0]).tangent
+    assert seen == [False, False] and tangent is not None
 
 
 @pytest.mark.parametrize("flush", [False, True])

@@ -387,3 +387,17 @@ def test_the_eager_gradients_under_vmap_are_torch_funcs() -> None:
     got_g, got_v = vmap(lambda w, x: grads_and_value(loss, w, x))(w, x)
     want_g, want_v = vmap(grad_and_value(loss))(w, x)
     assert torch.equal(got_g, want_g) and torch.equal(got_v, want_v)
+
+
+def test_the_eager_gradients_follow_torch_func_where_plain_autograd_would_differ() -> None:
+    from torch.func import grad_and_value
+
+    w = torch.randn(3)
+    with torch.inference_mode():  # no graph is recorded there: torch.func's own answer
+        got, _ = grads_and_value(lambda w: (w * w).sum(), w)
+        want, _ = grad_and_value(lambda w: (w * w).sum())(w)
+    assert torch.equal(got, want) and torch.equal(got, 2 * w)
+    got, _ = grads_and_value(lambda a, b: (a * b).sum(), w, 2 * w, argnums=-1)
+    assert torch.equal(got, w)
+    with pytest.raises(RuntimeError, match="scalar"):
+        grads_and_value(lambda w: w * 2, w)

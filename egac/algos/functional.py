@@ -269,11 +269,14 @@ def grads_and_value(fn: Callable[..., Tensor], *args: Any, argnums: int | tuple[
     """
     if _traced():
         return grad_and_value(fn, argnums=argnums)(*args)
-    nums = (argnums,) if isinstance(argnums, int) else argnums
+    nums = tuple(i % len(args) for i in ((argnums,) if isinstance(argnums, int) else argnums))
     args = tuple(tree_map(_leaf, a) if i in nums else a for i, a in enumerate(args))
     wrt = [args[i] for i in nums]
     with torch.enable_grad():
         value = fn(*args)
+        if value.numel() != 1:  # torch.func's rule
+            raise RuntimeError(f"grads_and_value: fn must return a scalar tensor, got shape "
+                               f"{tuple(value.shape)}")
         flat, spec = tree_flatten(wrt)
         grads = tree_unflatten(_grads([value], flat, None), spec)
     return (grads[0] if isinstance(argnums, int) else tuple(grads)), value.detach()
@@ -282,7 +285,8 @@ def grads_and_value(fn: Callable[..., Tensor], *args: Any, argnums: int | tuple[
 def vjp_of(fn: Callable[..., Any], *primals: Any) -> tuple[Any, Callable[[Any], tuple]]:
     """``torch.func.vjp(fn, *primals)``: ``fn``'s outputs (detached) and the function that
     takes their cotangents to the primals'. Compiled as it is; eager by plain autograd, as
-    :func:`grads_and_value` and for the same reason."""
+    :func:`grads_and_value` and for the same reason; eager, that function may be called
+    once (autograd frees the graph), as the update does."""
     if _traced():
         return vjp(fn, *primals)
     primals = tuple(tree_map(_leaf, p) for p in primals)
@@ -299,9 +303,11 @@ def vjp_of(fn: Callable[..., Any], *primals: Any) -> tuple[Any, Callable[[Any], 
 
 
 def _traced() -> bool:
-    """Under ``torch.compile``, or inside a ``torch.func`` transform (``vmap`` over stacked
-    members, say), where plain autograd cannot stand in for ``torch.func``."""
-    return torch.compiler.is_compiling() or maybe_current_level() is not None
+    """Under ``torch.compile``, inside a ``torch.func`` transform (``vmap`` over stacked
+    members, say) or under ``torch.inference_mode`` (which records no graph): where plain
+    autograd cannot stand in for ``torch.func``."""
+    return (torch.compiler.is_compiling() or maybe_current_level() is not None
+            or torch.is_inference_mode_enabled())
 
 
 def _grads(outputs: list[Tensor], inputs: list[Tensor], cotangents: list[Tensor] | None

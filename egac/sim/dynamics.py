@@ -27,6 +27,8 @@ from typing import Any
 import numpy as np
 import torch
 from torch import Tensor
+from torch._C._functorch import maybe_current_level
+from torch.autograd import forward_ad
 
 from egac.sim.config import DynamicsConfig, ServoConfig
 from egac.sim.kinematics import L2, L3
@@ -201,7 +203,8 @@ NUMPY_MAX_ENVS = 4096
 """Up to this many envs an eager CPU :func:`physics_substeps` runs its arithmetic on numpy
 arrays: the same float32 operations in the same order (``+ − × ÷`` are correctly rounded
 in both, a Python float operand is cast to the array's type first in both: torch's wrapped
-scalars, numpy 2's weak scalars, NEP 50), so the same bits, without the dispatch cost of
+scalars, numpy 2's weak scalars, NEP 50), so the same bits (a NaN's payload and sign
+aside, which numpy's fmod and torch's remainder set differently), without the dispatch cost of
 ~800 small torch calls per env step: about half the time per step up to 64 envs
 (``benchmarks/ab_eager.py``; RESULTS.md "Eager paths without the dispatch overhead").
 Past it torch's (multi-threaded) kernels run it."""
@@ -354,13 +357,16 @@ def physics_substeps(
 
 def _on_numpy(*xs: Tensor | None) -> bool:
     """Whether :func:`physics_substeps` runs on numpy arrays (:data:`NUMPY_MAX_ENVS`):
-    eager (not under ``torch.compile``), CPU, float32 or float64, no autograd, few envs."""
-    if torch.compiler.is_compiling():
+    eager (not under ``torch.compile``, a ``torch.func`` transform or forward-mode AD), CPU,
+    ``(n, 3)`` float32 or float64 inputs of one dtype, no autograd, few envs."""
+    if (torch.compiler.is_compiling() or maybe_current_level() is not None
+            or forward_ad._current_level >= 0):
         return False
     ts = [x for x in xs if x is not None]
     return (ts[0].shape[0] <= NUMPY_MAX_ENVS and len({x.dtype for x in ts}) == 1
             and ts[0].dtype in (torch.float32, torch.float64)
-            and all(x.device.type == "cpu" and not x.requires_grad for x in ts))
+            and all(x.device.type == "cpu" and not x.requires_grad and x.dim() == 2
+                    for x in ts))
 
 
 def soa(x: Tensor) -> Tensor:
