@@ -83,9 +83,11 @@ from egac.logger import Logger, flatten_hparams
 from egac.numerics import check_flush_denormal, flush_denormal_scope
 from egac.rollout import EVAL_SEED, compare_with_baselines
 from egac.sim.env import ARAEnv
+from egac.sim.scalar import SingleARAEnv, unsupported
 
-Env = ARAEnv | GymVectorEnv
-"""What the loop steps: the ARA simulator, or a gymnasium env (``env.kind``)."""
+Env = ARAEnv | SingleARAEnv | GymVectorEnv
+"""What the loop steps: the ARA simulator (one env on scalars where it can:
+:class:`~egac.sim.scalar.SingleARAEnv`), or a gymnasium env (``env.kind``)."""
 
 log = logging.getLogger(__name__)
 
@@ -244,7 +246,13 @@ def make_env(cfg: Config, device: torch.device) -> Env:
                         "for this env (README \"Other gymnasium envs\"; "
                         "benchmarks/yardstick.py for Pendulum-v1)", cfg.env.id, ", ".join(ara))
         return GymVectorEnv(cfg.env.id, cfg.env.num_envs, cfg.seed, device)
-    env = ARAEnv(cfg.env, cfg.target, cfg.disturbance, device=device, seed=cfg.seed)
+    env: ARAEnv | SingleARAEnv
+    if cfg.env.num_envs == 1 and unsupported(cfg.env, device) is None:
+        # One env on the CPU, eager: the same step on float32 scalars, bit for bit ARAEnv's
+        # (tests/test_gym_adapter.py, tests/test_train.py) at a quarter of its time.
+        env = SingleARAEnv(cfg.env, cfg.target, cfg.disturbance, seed=cfg.seed)
+    else:
+        env = ARAEnv(cfg.env, cfg.target, cfg.disturbance, device=device, seed=cfg.seed)
     # The env's own NaN guard reads a flag back every step; the trainer checks the learner
     # (where a NaN action would come from) at log intervals instead.
     env.check_finite = False
@@ -517,7 +525,7 @@ class Trainer:
         must blame the env settings, not the critic — unless a non-finite action was fed
         to it (a diverged policy), which the learner checks below then name."""
         env = self.env
-        if isinstance(env, ARAEnv):
+        if isinstance(env, ARAEnv | SingleARAEnv):
             sim_ok = torch.isfinite(env.q).all() & torch.isfinite(env.qd).all()
             if not bool(sim_ok | self._nonfinite_action):
                 self._stop(diverged_sim_message(self.cfg))

@@ -595,8 +595,10 @@ def test_a_diverging_simulation_stops_the_run_blaming_the_env_settings(tmp_path:
 
     def blowing_up(action):  # type: ignore[no-untyped-def]
         out = step(action)
-        if trainer.global_step >= 120:
-            trainer.env.qd.fill_(float("inf"))
+        if trainer.global_step >= 120:  # through the state, as either ARA env holds it
+            state = trainer.env.state_dict()
+            state["qd"].fill_(float("inf"))
+            trainer.env.load_state_dict(state)
         return out
 
     trainer.env.step = blowing_up

@@ -41,6 +41,29 @@ def _obs_soa(p_a: Tensor, v_a: Tensor, p_t: Tensor) -> Tensor:
     return torch.cat((p_a.T, v_a.T, p_t.T), 0).T
 
 
+def check_action(action: Tensor, num_envs: int, device: torch.device, finite: bool) -> None:
+    """Refuse an action that is not a floating-point ``(num_envs, 3)`` tensor on ``device``
+    or, with ``finite``, holds NaN or inf (one host sync), naming what was wrong."""
+    if not isinstance(action, Tensor):
+        raise TypeError(f"action: expected a torch.Tensor of shape ({num_envs}, 3), "
+                        f"got {type(action).__name__}")
+    if action.shape != (num_envs, ACT_DIM):
+        raise ValueError(f"action: expected shape ({num_envs}, {ACT_DIM}) "
+                         f"(num_envs, 3), got {tuple(action.shape)}")
+    if not action.is_floating_point():
+        raise TypeError(f"action: expected a floating-point tensor, got {action.dtype}")
+    if action.device != device:
+        raise ValueError(f"action: expected a tensor on {device} (the env's device), "
+                         f"got one on {action.device}; move it with .to('{device}')")
+    if finite:
+        bad = ~torch.isfinite(action).all(-1)
+        if bool(bad.any()):
+            idx = bad.nonzero().flatten().tolist()
+            shown = idx[:10] + (["..."] if len(idx) > 10 else [])
+            raise ValueError(f"action: non-finite (NaN or inf) values in envs {shown}; "
+                             "the env state was left unchanged")
+
+
 @dataclass
 class StepOutput:
     """What :meth:`ARAEnv.step` returns; every field has leading dimension ``num_envs``."""
@@ -222,24 +245,7 @@ class ARAEnv:
 
     # ------------------------------------------------------------------- step
     def _check_action(self, action: Tensor) -> Tensor:
-        if not isinstance(action, Tensor):
-            raise TypeError(f"action: expected a torch.Tensor of shape ({self.num_envs}, 3), "
-                            f"got {type(action).__name__}")
-        if action.shape != (self.num_envs, ACT_DIM):
-            raise ValueError(f"action: expected shape ({self.num_envs}, {ACT_DIM}) "
-                             f"(num_envs, 3), got {tuple(action.shape)}")
-        if not action.is_floating_point():
-            raise TypeError(f"action: expected a floating-point tensor, got {action.dtype}")
-        if action.device != self.device:
-            raise ValueError(f"action: expected a tensor on {self.device} (the env's device), "
-                             f"got one on {action.device}; move it with .to('{self.device}')")
-        if self.check_finite:
-            bad = ~torch.isfinite(action).all(-1)
-            if bool(bad.any()):
-                idx = bad.nonzero().flatten().tolist()
-                shown = idx[:10] + (["..."] if len(idx) > 10 else [])
-                raise ValueError(f"action: non-finite (NaN or inf) values in envs {shown}; "
-                                 "the env state was left unchanged")
+        check_action(action, self.num_envs, self.device, self.check_finite)
         return action.to(self.dtype)
 
     def _pre(self, q, qd, t, tparams, sparams, action):
