@@ -9,6 +9,10 @@ train:
   log_interval: 50
   checkpoint_interval: 0
   progress_bar: false
+env:
+  # Episodes end within the run (episodes.csv and rollout/* get rows), and the final
+  # evaluation's rollouts last 64 steps instead of 256.
+  max_episode_steps: 64
 algo:
   compile: false  # compiling takes longer than these runs
   learning_starts: 100
