@@ -401,3 +401,52 @@ def test_the_eager_gradients_follow_torch_func_where_plain_autograd_would_differ
     assert torch.equal(got, w)
     with pytest.raises(RuntimeError, match="scalar"):
         grads_and_value(lambda w: w * 2, w)
+
+
+def test_the_eager_functional_call_is_torch_funcs_bit_for_bit() -> None:
+    from egac.algos.functional import functional_call
+    from egac.nets import SquashedGaussianActor, TwinCritic
+
+    torch.manual_seed(0)
+    critic = TwinCritic(9, 3, (16, 16), (16,), (16,), dropout=0.3)
+    actor = SquashedGaussianActor(9, 3, (16, 16))
+    obs, act, eps = torch.randn(20, 9), torch.randn(20, 3), torch.randn(20, 3)
+    for module, args, kwargs in ((critic, (obs, act), None), (actor, (obs,), {"eps": eps})):
+        own = {k: v.clone() for k, v in module.state_dict().items()}
+        params = {k: (v.detach() + 0.01).requires_grad_() for k, v in module.named_parameters()}
+        outs = {}
+        for name, call in (("ours", functional_call), ("torch.func", torch.func.functional_call)):
+            torch.manual_seed(1)  # dropout draws the same mask on both sides
+            out = call(module, params, args, kwargs)
+            loss = sum(o.square().sum() for o in out)
+            outs[name] = (out, torch.autograd.grad(loss, list(params.values())))
+        (a, ga), (b, gb) = outs["ours"], outs["torch.func"]
+        assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+        assert all(torch.equal(x, y) for x, y in zip(ga, gb, strict=True))
+        # The module's own parameters are back, also after a call that raised.
+        with pytest.raises(RuntimeError):
+            functional_call(module, params, (torch.randn(2, 5),) * len(args), kwargs)
+        assert all(torch.equal(v, own[k]) for k, v in module.state_dict().items())
+        assert all(isinstance(p, torch.nn.Parameter) for p in module.parameters())
+    # Some parameters only: the others are the module's own, as with torch.func.
+    part = {"q1.head.bias": torch.ones(1)}
+    assert all(torch.equal(x, y) for x, y in zip(
+        functional_call(critic.eval(), part, (obs, act)),
+        torch.func.functional_call(critic, part, (obs, act)), strict=True))
+
+
+def test_the_eager_functional_call_follows_torch_func_when_traced_or_tied() -> None:
+    from egac.algos import functional
+
+    tied = torch.nn.Sequential(torch.nn.Linear(4, 4), torch.nn.Linear(4, 4))
+    tied[1].weight = tied[0].weight  # one tensor under two names
+    assert functional._slots(tied) is None
+    x, w = torch.randn(3, 4), torch.randn(4, 4)
+    for params in ({"0.weight": w}, {"1.weight": w}):  # torch.func ties the other name too
+        assert torch.equal(functional.functional_call(tied, params, (x,)),
+                           torch.func.functional_call(tied, params, (x,)))
+    lin = torch.nn.Linear(4, 2)
+    stacked = {"weight": torch.randn(5, 2, 4), "bias": torch.randn(5, 2)}
+    out = torch.func.vmap(lambda p: functional.functional_call(lin, p, (x,)))(stacked)
+    assert torch.equal(out, torch.func.vmap(
+        lambda p: torch.func.functional_call(lin, p, (x,)))(stacked))

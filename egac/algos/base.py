@@ -37,7 +37,6 @@ from typing import Any, ClassVar, Protocol, TypeVar
 
 import torch
 from torch import Tensor, nn
-from torch.func import functional_call
 
 from egac.algos.functional import (
     PRECISIONS,
@@ -45,6 +44,7 @@ from egac.algos.functional import (
     Step,
     adam_step,
     detached,
+    functional_call,
     grads_and_value,
     in_precision,
     mode,

@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
+import weakref
 from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
 
@@ -241,6 +242,21 @@ def adam_step(opt: Adam, state: tuple[list[Tensor], list[Tensor], list[Tensor], 
     params, exp_avg, exp_avg_sq, step = state
     b1, b2 = opt.beta1, opt.beta2
     step.add_(1)
+    if _foreach_applies(params):
+        # The same per-tensor ops in the same order, each looped over the tensors in C++
+        # (on the CPU torch's _foreach ops run the single-tensor kernels), so the same bits
+        # without ~8 Python calls per parameter tensor.
+        step_size, bc2_sqrt = bias_corrections(opt.lr, step, (b1, b2), params[0].dtype)
+        torch._foreach_lerp_(exp_avg, grads, 1.0 - b1)
+        torch._foreach_mul_(exp_avg_sq, b2)
+        torch._foreach_addcmul_(exp_avg_sq, grads, grads, value=1.0 - b2)
+        denom = torch._foreach_sqrt(exp_avg_sq)
+        torch._foreach_div_(denom, bc2_sqrt)
+        torch._foreach_add_(denom, opt.eps)
+        update = torch._foreach_div(exp_avg, denom)
+        torch._foreach_mul_(update, step_size)  # step_size · (m / d) as x · y = y · x
+        torch._foreach_sub_(params, update)
+        return
     # Once per dtype, not inside each loop (bias_corrections).
     corrections: dict[torch.dtype, tuple[Tensor, Tensor]] = {}
     # Indexing, not zip(..., strict=True): dynamo traced the latter wrongly (torch 2.13).
@@ -252,6 +268,15 @@ def adam_step(opt: Adam, state: tuple[list[Tensor], list[Tensor], list[Tensor], 
             corrections[p.dtype] = bias_corrections(opt.lr, step, (b1, b2), p.dtype)
         step_size, bc2_sqrt = corrections[p.dtype]
         p.sub_(step_size * (m / (v.sqrt() / bc2_sqrt).add_(opt.eps)))
+
+
+def _foreach_applies(params: list[Tensor]) -> bool:
+    """Whether :func:`adam_step` may take its ``_foreach`` form: eager (:func:`_traced`
+    keeps compiled graphs as they were), every tensor of one dtype on the CPU — where the
+    _foreach ops are loops over the single-tensor kernels; CUDA's fused ones may round
+    differently."""
+    return (bool(params) and not _traced() and params[0].device.type == "cpu"
+            and all(p.dtype == params[0].dtype and p.device.type == "cpu" for p in params))
 
 
 def grads_and_value(fn: Callable[..., Tensor], *args: Any, argnums: int | tuple[int, ...] = 0
@@ -280,6 +305,64 @@ def grads_and_value(fn: Callable[..., Tensor], *args: Any, argnums: int | tuple[
         flat, spec = tree_flatten(wrt)
         grads = tree_unflatten(_grads([value], flat, None), spec)
     return (grads[0] if isinstance(argnums, int) else tuple(grads)), value.detach()
+
+
+def functional_call(module: torch.nn.Module, params: dict[str, Tensor], args: Any,
+                    kwargs: dict[str, Any] | None = None) -> Any:
+    """``module(*args, **kwargs)`` with its parameters (and buffers) named in ``params``
+    replaced by those tensors: :func:`torch.func.functional_call`.
+
+    Eager (not :func:`_traced`) the tensors go straight into the modules' ``_parameters``
+    (``_buffers``) slots, as ``torch.func`` puts them there, and back after the call — the
+    same forward on the same tensors, bit for bit, without ``torch.func``'s per-call walk of
+    the module tree and tied-weight check (~0.5 ms a call, about as much as a 64-wide
+    critic's forward itself). Traced, it is ``torch.func.functional_call``, so compiled
+    graphs and vmapped members do not change. A module whose parameters are tied (one
+    tensor under two names) takes ``torch.func``'s path too.
+    """
+    args = args if isinstance(args, tuple) else (args,)
+    slots = None if _traced() else _slots(module)
+    if slots is None:
+        return torch.func.functional_call(module, params, args, kwargs)
+    saved = [(table, leaf, table[leaf]) for name, table, leaf in slots if name in params]
+    try:
+        for name, table, leaf in slots:
+            if name in params:
+                table[leaf] = params[name]
+        return module(*args, **(kwargs or {}))
+    finally:
+        for table, leaf, tensor in saved:
+            table[leaf] = tensor
+
+
+_SLOTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+""":func:`_slots` per module, made on its first call (a module's tree is fixed after
+construction; parameters assigned anew land in the same slots)."""
+
+
+def _slots(module: torch.nn.Module) -> list[tuple[str, dict[str, Any], str]] | None:
+    """``(name, the owning module's _parameters or _buffers, leaf name)`` of every
+    parameter and buffer of ``module``; None where one tensor has two names (tied)."""
+    if module in _SLOTS:
+        return _SLOTS[module]
+    slots: list[tuple[str, dict[str, Any], str]] | None = []
+    seen: set[int] = set()
+    for prefix, sub in module.named_modules(remove_duplicate=False):
+        for table in (sub._parameters, sub._buffers):
+            for leaf, t in table.items():
+                if t is None:
+                    continue
+                if id(t) in seen:
+                    slots = None
+                    break
+                seen.add(id(t))
+                slots.append((f"{prefix}.{leaf}" if prefix else leaf, table, leaf))
+            if slots is None:
+                break
+        if slots is None:
+            break
+    _SLOTS[module] = slots
+    return slots
 
 
 def vjp_of(fn: Callable[..., Any], *primals: Any) -> tuple[Any, Callable[[Any], tuple]]:

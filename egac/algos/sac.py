@@ -22,10 +22,16 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
-from torch.func import functional_call
 
 from egac.algos.base import OffPolicyConfig, OffPolicyLearner
-from egac.algos.functional import Adam, adam_step, detached, grads_and_value, vjp_of
+from egac.algos.functional import (
+    Adam,
+    adam_step,
+    detached,
+    functional_call,
+    grads_and_value,
+    vjp_of,
+)
 from egac.algos.td3 import ActionTransform
 from egac.buffer import Batch
 from egac.checks import check

@@ -25,10 +25,9 @@ from typing import Any, NamedTuple, Protocol
 
 import torch
 from torch import Tensor, nn
-from torch.func import functional_call
 
 from egac.algos.base import OffPolicyConfig, OffPolicyLearner
-from egac.algos.functional import detached
+from egac.algos.functional import detached, functional_call
 from egac.buffer import Batch
 from egac.checks import check
 from egac.nets import Actor, Critic, TwinCritic
