@@ -54,7 +54,7 @@ def test_unknown_mode_is_refused(bench):
 
 def test_the_eager_a_b_times_both_sides_of_each_part_and_restores_the_defaults(tmp_path,
                                                                              monkeypatch):
-    from egac.algos import base, sac
+    from egac.algos import base, functional, sac, td3
     from egac.sim import dynamics
 
     ab = load_benchmark("ab_eager")
@@ -66,26 +66,43 @@ def test_the_eager_a_b_times_both_sides_of_each_part_and_restores_the_defaults(t
         return real_on_numpy(*xs)
 
     monkeypatch.setattr(dynamics, "_on_numpy", spy)
-    defaults = (dynamics.NUMPY_MAX_ENVS, base.grads_and_value, sac.grads_and_value, sac.vjp_of)
+    def current() -> tuple:
+        return (dynamics.NUMPY_MAX_ENVS, base.grads_and_value, sac.grads_and_value, sac.vjp_of,
+                base.functional_call, sac.functional_call, td3.functional_call,
+                functional._foreach_applies)
+
+    defaults = current()
     calls: list[str] = []
     monkeypatch.setattr(ab, "_torch_func_grads",
                         lambda *a, **k: calls.append("torch.func") or real_grads(*a, **k))
+    real_call = ab._torch_func_call
+    monkeypatch.setattr(ab, "_torch_func_call",
+                        lambda *a, **k: calls.append("functional_call") or real_call(*a, **k))
+    steps: list[str] = []
+    for cls in (ab.SingleARAEnv, ab.ARAEnv):
+        real_step = cls.step
+        monkeypatch.setattr(cls, "step", lambda self, a, real_step=real_step:
+                            steps.append(type(self).__name__) or real_step(self, a))
     out = tmp_path / "eager.json"
     records = ab.main(["--num-envs", "1,3", "--algos", "ddpg,sac", "--widths", "8",
                        "--rounds", "2", "--updates", "1", "--step-budget", "10",
                        "--substeps", "2", "--json", str(out)])
-    assert defaults == (dynamics.NUMPY_MAX_ENVS, base.grads_and_value, sac.grads_and_value,
-                        sac.vjp_of)
+    assert defaults == current()
     assert {10**9, 0} <= set(limits)  # both physics paths ran
-    assert calls  # the old gradients ran on the torch.func side
+    # The old gradients and the old network calls ran on their torch.func sides.
+    assert {"torch.func", "functional_call"} <= set(calls)
+    assert {"SingleARAEnv", "ARAEnv"} <= set(steps)  # both one-env simulators stepped
     assert [(r["part"], r.get("num_envs"), r.get("algo")) for r in records] == [
         ("physics", 1, None), ("physics", 3, None), ("update", None, "ddpg"),
-        ("update", None, "sac")]
+        ("update", None, "sac"), ("single", 1, None), ("call", None, "ddpg"),
+        ("call", None, "sac")]
     for r in records:
         assert len(r["new_ms_all"]) == len(r["old_ms_all"]) == 2
         assert r["new_ms"] > 0 and r["old_ms"] > 0
         assert r["speedup"] == pytest.approx(r["old_ms"] / r["new_ms"])
     assert all(r["on_numpy_by_default"] for r in records[:2])
+    with pytest.raises(SystemExit):
+        ab.main(["--parts", "physics,nonsense"])
     saved = json.loads(out.read_text())
     assert saved["records"] == records and saved["numpy_max_envs"] == dynamics.NUMPY_MAX_ENVS
     assert saved["command"].startswith("python benchmarks/ab_eager.py --num-envs 1,3")
