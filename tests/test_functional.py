@@ -450,3 +450,27 @@ def test_the_eager_functional_call_follows_torch_func_when_traced_or_tied() -> N
     out = torch.func.vmap(lambda p: functional.functional_call(lin, p, (x,)))(stacked)
     assert torch.equal(out, torch.func.vmap(
         lambda p: torch.func.functional_call(lin, p, (x,)))(stacked))
+
+
+def test_the_eager_functional_call_sees_a_module_changed_since_its_last_call() -> None:
+    from egac.algos import functional
+
+    net = torch.nn.Sequential(torch.nn.Linear(4, 4), torch.nn.ReLU(), torch.nn.Linear(4, 2))
+    x = torch.randn(3, 4)
+    functional.functional_call(net, dict(net.named_parameters()), (x,))
+    net[2] = torch.nn.Linear(4, 2)  # a new head after the first call
+    params = {k: v + 1.0 for k, v in net.named_parameters()}
+    assert torch.equal(functional.functional_call(net, params, (x,)),
+                       torch.func.functional_call(net, params, (x,)))
+    net.register_buffer("scale", torch.ones(1))  # buffers: torch.func's semantics
+    assert functional._slots(net) is None
+
+
+def test_adam_takes_the_foreach_form_for_float32_and_float64_only() -> None:
+    from egac.algos.functional import _foreach_applies
+
+    for dtype, expected in ((torch.float32, True), (torch.float64, True),
+                            (torch.bfloat16, False), (torch.float16, False)):
+        assert _foreach_applies([torch.zeros(2, dtype=dtype)]) is expected, dtype
+    assert not _foreach_applies([torch.zeros(2), torch.zeros(2, dtype=torch.float64)])
+    assert not _foreach_applies([])

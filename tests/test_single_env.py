@@ -134,3 +134,35 @@ def leaves(tree: object, prefix: str = "") -> list[tuple[str, object]]:
     if isinstance(tree, list | tuple):
         return [x for i, v in enumerate(tree) for x in leaves(v, f"{prefix}{i}.")]
     return [(prefix, tree)]
+
+
+def test_a_copied_or_pickled_single_env_steps_as_the_original() -> None:
+    import copy
+    import pickle
+
+    single, batched = pair("spiral_sway")
+    a = torch.full((1, 3), 0.01)
+    single.step(a)  # its torch buffers exist now
+    batched.step(a)
+    for twin in (copy.deepcopy(single), pickle.loads(pickle.dumps(single))):
+        ref = copy.deepcopy(batched)
+        for i in range(20):
+            assert_same(twin.step(-a), ref.step(-a), i)
+
+
+def test_the_single_env_is_float32_under_another_default_dtype_and_after_inference_mode(
+        ) -> None:
+    single, batched = pair("drift")
+    a = torch.full((1, 3), 0.01)
+    with torch.inference_mode():  # its first step makes its buffers here
+        assert_same(single.step(a), batched.step(a), 0)
+    for i in range(1, 30):  # outside inference mode, resets included
+        assert_same(single.step(a), batched.step(a), i)
+    default = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    try:
+        single, batched = pair("drift")  # buffers made with float64 the default
+        for i in range(30):
+            assert_same(single.step(a), batched.step(a), i)
+    finally:
+        torch.set_default_dtype(default)

@@ -35,7 +35,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-import weakref
 from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
 
@@ -272,10 +271,12 @@ def adam_step(opt: Adam, state: tuple[list[Tensor], list[Tensor], list[Tensor], 
 
 def _foreach_applies(params: list[Tensor]) -> bool:
     """Whether :func:`adam_step` may take its ``_foreach`` form: eager (:func:`_traced`
-    keeps compiled graphs as they were), every tensor of one dtype on the CPU — where the
-    _foreach ops are loops over the single-tensor kernels; CUDA's fused ones may round
-    differently."""
+    keeps compiled graphs as they were), every tensor float32 (or every one float64) on the
+    CPU — where the _foreach ops are loops over the single-tensor kernels (CUDA's fused
+    ones may round differently; in float16/bfloat16 ``_foreach_mul_`` by a scalar rounds
+    differently from ``mul_``)."""
     return (bool(params) and not _traced() and params[0].device.type == "cpu"
+            and params[0].dtype in (torch.float32, torch.float64)
             and all(p.dtype == params[0].dtype and p.device.type == "cpu" for p in params))
 
 
@@ -309,16 +310,17 @@ def grads_and_value(fn: Callable[..., Tensor], *args: Any, argnums: int | tuple[
 
 def functional_call(module: torch.nn.Module, params: dict[str, Tensor], args: Any,
                     kwargs: dict[str, Any] | None = None) -> Any:
-    """``module(*args, **kwargs)`` with its parameters (and buffers) named in ``params``
-    replaced by those tensors: :func:`torch.func.functional_call`.
+    """``module(*args, **kwargs)`` with its parameters named in ``params`` replaced by those
+    tensors: :func:`torch.func.functional_call`.
 
     Eager (not :func:`_traced`) the tensors go straight into the modules' ``_parameters``
-    (``_buffers``) slots, as ``torch.func`` puts them there, and back after the call — the
-    same forward on the same tensors, bit for bit, without ``torch.func``'s per-call walk of
-    the module tree and tied-weight check (~0.5 ms a call, about as much as a 64-wide
-    critic's forward itself). Traced, it is ``torch.func.functional_call``, so compiled
-    graphs and vmapped members do not change. A module whose parameters are tied (one
-    tensor under two names) takes ``torch.func``'s path too.
+    slots, as ``torch.func`` puts them there, and back after the call — the same forward on
+    the same tensors, bit for bit, without ``torch.func``'s heavier per-call bookkeeping
+    (~0.5 ms a call, about as much as a 64-wide critic's forward itself; the slots are
+    found afresh on every call, ~50 µs, so a module changed since its last call is
+    handled). Traced, it is ``torch.func.functional_call``, so compiled graphs and vmapped
+    members do not change; so is it for a module with buffers or with tied parameters (one
+    tensor under two names), whose semantics ``torch.func`` defines.
     """
     args = args if isinstance(args, tuple) else (args,)
     slots = None if _traced() else _slots(module)
@@ -335,33 +337,22 @@ def functional_call(module: torch.nn.Module, params: dict[str, Tensor], args: An
             table[leaf] = tensor
 
 
-_SLOTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-""":func:`_slots` per module, made on its first call (a module's tree is fixed after
-construction; parameters assigned anew land in the same slots)."""
-
-
 def _slots(module: torch.nn.Module) -> list[tuple[str, dict[str, Any], str]] | None:
-    """``(name, the owning module's _parameters or _buffers, leaf name)`` of every
-    parameter and buffer of ``module``; None where one tensor has two names (tied)."""
-    if module in _SLOTS:
-        return _SLOTS[module]
-    slots: list[tuple[str, dict[str, Any], str]] | None = []
+    """``(name, the owning module's _parameters, leaf name)`` of every parameter of
+    ``module``; None where it has a buffer or one tensor has two names (tied)."""
+    slots: list[tuple[str, dict[str, Any], str]] = []
     seen: set[int] = set()
     for prefix, sub in module.named_modules(remove_duplicate=False):
-        for table in (sub._parameters, sub._buffers):
-            for leaf, t in table.items():
-                if t is None:
-                    continue
-                if id(t) in seen:
-                    slots = None
-                    break
-                seen.add(id(t))
-                slots.append((f"{prefix}.{leaf}" if prefix else leaf, table, leaf))
-            if slots is None:
-                break
-        if slots is None:
-            break
-    _SLOTS[module] = slots
+        if any(b is not None for b in sub._buffers.values()):
+            return None
+        table = sub._parameters
+        for leaf, t in table.items():
+            if t is None:
+                continue
+            if id(t) in seen:
+                return None
+            seen.add(id(t))
+            slots.append((f"{prefix}.{leaf}" if prefix else leaf, table, leaf))
     return slots
 
 

@@ -73,9 +73,17 @@ class _Torch:
     def _buf(self, name: str, k: int, ins: int) -> tuple:
         key = (name, k)
         if key not in self._bufs:
-            ts = [torch.zeros(k) for _ in range(ins + 1)]
+            # float32 whatever the default dtype; ordinary tensors even when first made
+            # under inference mode (later steps outside it write into them).
+            with torch.inference_mode(False):
+                ts = [torch.zeros(k, dtype=torch.float32) for _ in range(ins + 1)]
             self._bufs[key] = (*ts, *(t.numpy() for t in ts))
         return self._bufs[key]
+
+    def __getstate__(self) -> dict:
+        # Each buffer is a tensor and its numpy view of the same memory; a copy or pickle
+        # would part them, so copies make their own.
+        return {"_bufs": {}}
 
     def cos_sin(self, *xs: np.float32) -> tuple[list, list]:
         k = len(xs)
@@ -224,7 +232,8 @@ class ScalarARAEnv:
             raise ValueError(f"env state was saved with env.num_envs={sd['num_envs']}, "
                              "this env has env.num_envs=1")
         current = self.state_dict()
-        for k in ("q", "qd", "target_params", "sway_params"):
+        for k in ("q", "qd", "t", "steps", "ep_return", "target_params", "sway_params",
+                  "episode"):
             if tuple(sd[k].shape) != tuple(current[k].shape):
                 raise ValueError(f"env state '{k}' has shape {tuple(sd[k].shape)}, expected "
                                  f"{tuple(current[k].shape)} (different target/disturbance?)")
@@ -454,8 +463,9 @@ class ScalarARAEnv:
 
     def observe(self) -> np.ndarray:
         """ARAEnv.observe: the current observation ``(9,)``."""
-        return np.array(self._observe(self.q, self.qd, self.target_params, self.sway_params,
-                                      self.t), dtype=np.float32)
+        with np.errstate(all="ignore"):  # a non-finite state: as torch, without warnings
+            return np.array(self._observe(self.q, self.qd, self.target_params,
+                                          self.sway_params, self.t), dtype=np.float32)
 
     def _ee_position(self, q) -> tuple:
         """egac.sim.kinematics.ee_position_components."""
@@ -474,7 +484,9 @@ class SingleARAEnv:
     :func:`unsupported` finds nothing (:func:`egac.trainer.make_env`).
 
     ``q`` and ``qd`` are ``(1, 3)`` copies of the joint state (for reading; write the state
-    through :meth:`load_state_dict`).
+    through :meth:`load_state_dict`); the rest of ARAEnv's state is in :meth:`state_dict`.
+    Its outputs are plain tensors: an action that requires grad gives outputs without a
+    graph (``ARAEnv``'s would carry one through its tensor ops).
     """
 
     obs_dim = OBS_DIM
