@@ -249,7 +249,7 @@ def make_env(cfg: Config, device: torch.device) -> Env:
     env: ARAEnv | SingleARAEnv
     if cfg.env.num_envs == 1 and unsupported(cfg.env, device) is None:
         # One env on the CPU, eager: the same step on float32 scalars, bit for bit ARAEnv's
-        # (tests/test_gym_adapter.py, tests/test_train.py) at a quarter of its time.
+        # (tests/test_gym_adapter.py, tests/test_single_env.py) at a fifth of its time.
         env = SingleARAEnv(cfg.env, cfg.target, cfg.disturbance, seed=cfg.seed)
     else:
         env = ARAEnv(cfg.env, cfg.target, cfg.disturbance, device=device, seed=cfg.seed)

@@ -479,9 +479,10 @@ class ScalarARAEnv:
 
 class SingleARAEnv:
     """``ARAEnv(num_envs=1)`` itself — its tensors in and out, :class:`StepOutput`, state
-    dict and errors — stepped by :class:`ScalarARAEnv`: the same numbers bit for bit, ~4x
-    faster a step (0.6 against 2.8 ms on one core). The trainer's env for one env where
-    :func:`unsupported` finds nothing (:func:`egac.trainer.make_env`).
+    dict and errors — stepped by :class:`ScalarARAEnv`: the same numbers bit for bit, ~5x
+    faster a step (0.55-0.76 against 3.0-3.9 ms on one core, ``benchmarks/ab_eager.py``).
+    The trainer's env for one env where :func:`unsupported` finds nothing
+    (:func:`egac.trainer.make_env`).
 
     ``q`` and ``qd`` are ``(1, 3)`` copies of the joint state (for reading; write the state
     through :meth:`load_state_dict`); the rest of ARAEnv's state is in :meth:`state_dict`.
