@@ -456,10 +456,11 @@ KILL_RESUME_SETTINGS = (
     "algo.actor_hidden=[32,32,32]", "algo.critic_state_hidden=[32]",
     "algo.critic_action_hidden=[32]", "algo.critic_joint_hidden=[32]",
     "algo.batch_size=32", "algo.learning_starts=64", "algo.buffer_size=500",
-    "algo.compile=false",
+    "algo.compile=false", "train.final_eval_episodes=0",
 )
 """Fast and still exercising everything a resume restores: two envs, a buffer that wraps
-(500 rows), updates from step 64, a checkpoint every 100 steps."""
+(500 rows), updates from step 64, a checkpoint every 100 steps. No final evaluation: the
+kill windows are slices of the run's time after start-up, which should be training."""
 _STEP_FILE = re.compile(r"step_\d+\.pt")
 STARTED = "| algo="
 """In the "run dir ... | algo=..." log line: the trainer is built, the loop about to run."""
@@ -514,13 +515,20 @@ def _reference(args: argparse.Namespace, root: Path) -> tuple[Path, float, float
     return run_dir, started, total - started
 
 
+def _step_of(checkpoint: Path) -> int:
+    """The training step of ``checkpoints/step_<n>.pt``."""
+    return int(checkpoint.stem.split("_")[1])
+
+
 def _kill_once(args: argparse.Namespace, rng: random.Random, run_dir: Path, log_path: Path,
                startup_s: float, train_s: float) -> dict[str, Any] | None:
     """Start (or resume) the run and kill it; None when it ended before the kill."""
     last = latest_checkpoint(run_dir) if (run_dir / CHECKPOINT_DIR).is_dir() else None
     if last is None and run_dir.exists():
         shutil.rmtree(run_dir)  # killed before its first checkpoint: nothing to resume
-    resumed_from = int(last.stem.split("_")[1]) if last is not None else 0
+    resumed_from = _step_of(last) if last is not None else 0
+    if resumed_from >= args.steps:
+        return None  # killed after its last checkpoint: the run is complete
     remaining = train_s * (1 - resumed_from / args.steps)
     kind = rng.choice(("random", "random", "checkpoint"))
     # Each window is a slice of the run, so the kills spread over it and all of them land
@@ -616,11 +624,16 @@ def run_kill_resume(args: argparse.Namespace) -> dict[str, Any]:
                 break  # the run ended first (the machine was faster than the reference)
             kills.append({"kill": len(kills) + 1, **kill})
         last_log = root / "final.log"
-        proc = _spawn(_train_cmd(args, run_dir, resume=latest_checkpoint(run_dir) is not None),
-                      last_log)
-        proc.wait()
-        if proc.returncode != 0:
-            raise SystemExit(f"final resume failed ({proc.returncode}):\n{last_log.read_text()}")
+        last = latest_checkpoint(run_dir) if (run_dir / CHECKPOINT_DIR).is_dir() else None
+        # A kill that landed after the final checkpoint (in the run's shutdown) left a
+        # complete run: a resume would only say "nothing left to train".
+        final_resume = last is None or _step_of(last) < args.steps
+        if final_resume:
+            proc = _spawn(_train_cmd(args, run_dir, resume=last is not None), last_log)
+            proc.wait()
+            if proc.returncode != 0:
+                raise SystemExit(f"final resume failed ({proc.returncode}):\n"
+                                 f"{last_log.read_text()}")
         diffs = compare_runs(reference, run_dir)
         if args.dir is not None:
             shutil.copytree(root, args.dir / "soak-kill-resume-kept", dirs_exist_ok=True)
@@ -629,7 +642,7 @@ def run_kill_resume(args: argparse.Namespace) -> dict[str, Any]:
     return {
         "mode": "kill-resume", "algo": args.algo, "steps": args.steps, "seed": args.seed,
         "kills": len(kills), "kills_asked": args.kills, "landed": landed,
-        "identical": not diffs, "differences": diffs[:20],
+        "identical": not diffs, "differences": diffs[:20], "final_resume": final_resume,
         "reference_startup_s": round(startup_s, 2), "reference_train_s": round(train_s, 2),
         "wall_s": round(time.perf_counter() - t_start, 1), "kill_log": kills,
         "failed": bool(diffs),

@@ -78,6 +78,23 @@ def test_kill_resume_soak_ends_bit_identical(tmp_path: Path) -> None:
     assert (tmp_path / "soak.json").exists()
 
 
+def test_a_kill_after_the_final_checkpoint_leaves_a_complete_run_to_compare(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The race a CI run hit: the kill landed in the run's shutdown, after its last
+    # checkpoint; resuming that would only say "nothing left to train".
+    def finishes_then_killed(args, rng, run_dir, log_path, startup_s, train_s):  # type: ignore[no-untyped-def]
+        if not (run_dir / "checkpoints").is_dir():
+            assert soak._spawn(soak._train_cmd(args, run_dir, resume=False), log_path).wait() == 0
+        return {"kind": "random", "at_s": 0.0, "landed": "training loop",
+                "resumed_from_step": None}
+
+    monkeypatch.setattr(soak, "_kill_once", finishes_then_killed)
+    record = soak.main(["--no-results", "--seed", "1", "kill-resume", "--kills", "2",
+                        "--steps", "200"])
+    assert record["kills"] == 2 and not record["final_resume"]
+    assert record["identical"], record["differences"]
+
+
 def test_the_soak_comparison_sees_a_changed_run(tmp_path: Path) -> None:
     """The identity check is not vacuous: one flipped episode row or weight is found."""
     settings = [*soak.KILL_RESUME_SETTINGS, "train.total_steps=200", "+algo=ddpg"]
