@@ -59,7 +59,12 @@ from hypothesis import strategies as st
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from egac import provenance
-from egac.checkpoint import CHECKPOINT_DIR, latest_checkpoint, load_checkpoint
+from egac.checkpoint import (
+    CHECKPOINT_DIR,
+    checkpoint_step,
+    latest_checkpoint,
+    load_checkpoint,
+)
 from egac.compose import compose
 from egac.config import ALGOS, ConfigError, composition_error, resolve_device, validate
 from egac.report import json_safe, markdown_table, write_section
@@ -515,18 +520,13 @@ def _reference(args: argparse.Namespace, root: Path) -> tuple[Path, float, float
     return run_dir, started, total - started
 
 
-def _step_of(checkpoint: Path) -> int:
-    """The training step of ``checkpoints/step_<n>.pt``."""
-    return int(checkpoint.stem.split("_")[1])
-
-
 def _kill_once(args: argparse.Namespace, rng: random.Random, run_dir: Path, log_path: Path,
                startup_s: float, train_s: float) -> dict[str, Any] | None:
     """Start (or resume) the run and kill it; None when it ended before the kill."""
     last = latest_checkpoint(run_dir) if (run_dir / CHECKPOINT_DIR).is_dir() else None
     if last is None and run_dir.exists():
         shutil.rmtree(run_dir)  # killed before its first checkpoint: nothing to resume
-    resumed_from = _step_of(last) if last is not None else 0
+    resumed_from = checkpoint_step(last) if last is not None else 0
     if resumed_from >= args.steps:
         return None  # killed after its last checkpoint: the run is complete
     remaining = train_s * (1 - resumed_from / args.steps)
@@ -627,7 +627,7 @@ def run_kill_resume(args: argparse.Namespace) -> dict[str, Any]:
         last = latest_checkpoint(run_dir) if (run_dir / CHECKPOINT_DIR).is_dir() else None
         # A kill that landed after the final checkpoint (in the run's shutdown) left a
         # complete run: a resume would only say "nothing left to train".
-        final_resume = last is None or _step_of(last) < args.steps
+        final_resume = last is None or checkpoint_step(last) < args.steps
         if final_resume:
             proc = _spawn(_train_cmd(args, run_dir, resume=last is not None), last_log)
             proc.wait()

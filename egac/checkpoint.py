@@ -152,6 +152,14 @@ def _writer_alive(tmp: Path) -> bool:
     return True
 
 
+def checkpoint_step(path: str | Path) -> int:
+    """The training step of a ``step_<n>.pt`` checkpoint (:func:`checkpoint_path`)."""
+    m = _STEP_FILE.fullmatch(Path(path).name)
+    if m is None:
+        raise ValueError(f"{path}: not a checkpoint name (step_<n>.pt)")
+    return int(m.group(1))
+
+
 def latest_checkpoint(directory: str | Path) -> Path | None:
     """The highest-step ``step_*.pt`` in ``directory`` or ``directory/checkpoints``."""
     found = checkpoints_newest_first(directory)

@@ -40,9 +40,10 @@ from typing import Any, TypeVar
 
 import torch
 from torch import Tensor
-from torch._C._functorch import maybe_current_level
 from torch.func import grad_and_value, vjp
 from torch.utils._pytree import tree_flatten, tree_map, tree_unflatten
+
+from egac.sim.dynamics import in_graph_transform
 
 log = logging.getLogger(__name__)
 
@@ -326,11 +327,11 @@ def functional_call(module: torch.nn.Module, params: dict[str, Tensor], args: An
     slots = None if _traced() else _slots(module)
     if slots is None:
         return torch.func.functional_call(module, params, args, kwargs)
-    saved = [(table, leaf, table[leaf]) for name, table, leaf in slots if name in params]
+    swaps = [(table, leaf, params[name]) for name, table, leaf in slots if name in params]
+    saved = [(table, leaf, table[leaf]) for table, leaf, _ in swaps]
     try:
-        for name, table, leaf in slots:
-            if name in params:
-                table[leaf] = params[name]
+        for table, leaf, tensor in swaps:
+            table[leaf] = tensor
         return module(*args, **(kwargs or {}))
     finally:
         for table, leaf, tensor in saved:
@@ -380,8 +381,7 @@ def _traced() -> bool:
     """Under ``torch.compile``, inside a ``torch.func`` transform (``vmap`` over stacked
     members, say) or under ``torch.inference_mode`` (which records no graph): where plain
     autograd cannot stand in for ``torch.func``."""
-    return (torch.compiler.is_compiling() or maybe_current_level() is not None
-            or torch.is_inference_mode_enabled())
+    return in_graph_transform() or torch.is_inference_mode_enabled()
 
 
 def _grads(outputs: list[Tensor], inputs: list[Tensor], cotangents: list[Tensor] | None

@@ -49,6 +49,7 @@ from egac.checkpoint import (
     CheckpointError,
     check_compatible,
     checkpoint_path,
+    checkpoint_step,
     checkpoints_newest_first,
     config_differences,
     load_checkpoint,
@@ -130,10 +131,6 @@ def check_population(configs: Sequence[Config]) -> None:
                 f"only in {', '.join(MEMBER_KEYS)}")
 
 
-def _step_of(path: Path) -> int:
-    return int(path.stem.removeprefix("step_"))
-
-
 def resume_checkpoints(configs: Sequence[Config], run_dirs: Sequence[Path]
                        ) -> list[dict[str, Any]]:
     """The checkpoint each member continues from, loaded and checked.
@@ -161,7 +158,7 @@ def resume_checkpoints(configs: Sequence[Config], run_dirs: Sequence[Path]
     out = list(newest)
     if not todo:
         return out
-    steps = {k: [_step_of(p) for p in checkpoints_newest_first(run_dirs[k])] for k in todo}
+    steps = {k: [checkpoint_step(p) for p in checkpoints_newest_first(run_dirs[k])] for k in todo}
     common = sorted(set.intersection(*(set(s) for s in steps.values())), reverse=True)
     for step in common:
         try:

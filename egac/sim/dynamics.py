@@ -355,12 +355,18 @@ def physics_substeps(
     return torch.stack((q1, q2, q3), 0).T, torch.stack((w1, w2, w3), 0).T
 
 
+def in_graph_transform() -> bool:
+    """Under ``torch.compile`` or inside a ``torch.func`` transform (``vmap``, ``grad``):
+    where the eager shortcuts (the physics on numpy arrays here, plain autograd and direct
+    parameter slots in :mod:`egac.algos.functional`) give way to torch's own path."""
+    return torch.compiler.is_compiling() or maybe_current_level() is not None
+
+
 def _on_numpy(*xs: Tensor | None) -> bool:
     """Whether :func:`physics_substeps` runs on numpy arrays (:data:`NUMPY_MAX_ENVS`):
     eager (not under ``torch.compile``, a ``torch.func`` transform or forward-mode AD), CPU,
     ``(n, 3)`` float32 or float64 inputs of one dtype, no autograd, few envs."""
-    if (torch.compiler.is_compiling() or maybe_current_level() is not None
-            or forward_ad._current_level >= 0):
+    if in_graph_transform() or forward_ad._current_level >= 0:
         return False
     ts = [x for x in xs if x is not None]
     return (ts[0].shape[0] <= NUMPY_MAX_ENVS and len({x.dtype for x in ts}) == 1
