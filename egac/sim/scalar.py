@@ -38,7 +38,7 @@ from torch import Tensor
 from egac.sim import kinematics as kin
 from egac.sim.config import DisturbanceConfig, EnvConfig, TargetConfig
 from egac.sim.dynamics import ArmParams, integrate, servo_rhs
-from egac.sim.env import ACT_DIM, StepOutput, check_action
+from egac.sim.env import ACT_DIM, ARAEnv, StepOutput, check_action
 from egac.sim.obs import OBS_DIM
 from egac.sim.rng import _M32, _MUL
 from egac.sim.targets import SPIRAL_TURNS, BaseSway, Target
@@ -232,8 +232,7 @@ class ScalarARAEnv:
             raise ValueError(f"env state was saved with env.num_envs={sd['num_envs']}, "
                              "this env has env.num_envs=1")
         current = self.state_dict()
-        for k in ("q", "qd", "t", "steps", "ep_return", "target_params", "sway_params",
-                  "episode"):
+        for k in ARAEnv._STATE:
             if tuple(sd[k].shape) != tuple(current[k].shape):
                 raise ValueError(f"env state '{k}' has shape {tuple(sd[k].shape)}, expected "
                                  f"{tuple(current[k].shape)} (different target/disturbance?)")
@@ -505,15 +504,8 @@ class SingleARAEnv:
         self.cfg, self.target_cfg = self.sim.cfg, self.sim.target_cfg
         self.device, self.dtype = self.sim.device, self.sim.dtype
         self.action_bound, self.control_dt = self.sim.action_bound, self.sim.control_dt
-
-    @property
-    def check_finite(self) -> bool:
-        """Refuse NaN/inf actions, as ARAEnv does."""
-        return self.sim.check_finite
-
-    @check_finite.setter
-    def check_finite(self, value: bool) -> None:
-        self.sim.check_finite = bool(value)
+        self.check_finite = True
+        """Refuse NaN/inf actions, as ARAEnv does (:meth:`step` checks, not ``self.sim``)."""
 
     @property
     def seed(self) -> int:
@@ -537,21 +529,17 @@ class SingleARAEnv:
 
     def step(self, action: Tensor) -> StepOutput:
         """ARAEnv.step for an action ``(1, 3)``."""
-        check_action(action, 1, self.device, self.sim.check_finite)
+        check_action(action, 1, self.device, self.check_finite)
         obs, final_obs, reward, terminated, truncated, success, error, ret, length = (
             self.sim.advance(*action[0].tolist()))
         if obs is final_obs:  # two tensors, as ARAEnv gives them
             obs = obs.copy()
-
-        def row(x: float, dtype: torch.dtype = torch.float32) -> Tensor:
-            return torch.tensor([x], dtype=dtype)
-
-        return StepOutput(obs=torch.from_numpy(obs)[None], reward=row(reward),
-                          terminated=row(terminated, torch.bool),
-                          truncated=row(truncated, torch.bool),
+        return StepOutput(obs=torch.from_numpy(obs)[None], reward=_row(reward),
+                          terminated=_row(terminated, torch.bool),
+                          truncated=_row(truncated, torch.bool),
                           final_obs=torch.from_numpy(final_obs)[None],
-                          success=row(success, torch.bool), episode_return=row(ret),
-                          episode_length=row(length, torch.long), error=row(error))
+                          success=_row(success, torch.bool), episode_return=_row(ret),
+                          episode_length=_row(length, torch.long), error=_row(error))
 
     def state_dict(self) -> dict:
         """ARAEnv.state_dict's layout: either env continues the other's episode."""
@@ -559,3 +547,8 @@ class SingleARAEnv:
 
     def load_state_dict(self, sd: dict) -> None:
         self.sim.load_state_dict(sd)
+
+
+def _row(x: float | bool, dtype: torch.dtype = torch.float32) -> Tensor:
+    """One env's value as the ``(1,)`` tensor of a :class:`StepOutput` field."""
+    return torch.tensor([x], dtype=dtype)
