@@ -21,6 +21,11 @@ hydra.launcher.processes=<cores>`` gains over joblib with one job per core, with
 machine's drift taken out. Where no solo run has finished when the population ends, the
 first one is waited for (said in the output: it then ran its end alone).
 
+Beside it, ``steady``: each side's pace over the second half of its runs, read from their
+``time/time_elapsed`` scalars (ms per member-step, ms per step), which leaves out what a
+run pays once — a process's start, compiles, the final evaluation — and so tells the
+loop's speed-up apart from the fixed costs that the run length weighs.
+
 Each member that a solo run repeats (same seed) is compared with it, episode by episode
 (``compare_sweeps.compare``): "same" means the population learned what the
 solo run learned bit for bit; a step says where rounding made them part. And what both
@@ -54,7 +59,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_sweep import THRESHOLD
 from compare_sweeps import compare
 
-from egac import provenance
+from egac import analysis, provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 PRECISIONS = ("fp32", "bf16")
@@ -133,6 +138,42 @@ def agreement(population: Path, local: Path, runs: list[dict[str, Any]],
             "learning": {"threshold": threshold, "per_seed": per_seed, "mean": means}}
 
 
+def steady_pace(run_dir: Path, from_step: int) -> float | None:
+    """A run's milliseconds per env step from ``from_step`` (its first log point there or
+    after) to its last log point, read from its ``time/time_elapsed`` scalars: the pace of
+    its loop with what every run pays once (start, compiles, final evaluation) left out.
+    None where fewer than two points lie in that window."""
+    t = analysis.read_scalars(run_dir, ["time/time_elapsed"])
+    t = t[t["step"] >= from_step].sort_values("step")
+    if len(t) < 2 or t["step"].iloc[-1] == t["step"].iloc[0]:
+        return None
+    return float(1e3 * (t["value"].iloc[-1] - t["value"].iloc[0])
+                 / (t["step"].iloc[-1] - t["step"].iloc[0]))
+
+
+def steady(population: Path, local: Path, runs: list[dict[str, Any]], members: int,
+           steps: int) -> dict[str, Any]:
+    """Both sides' pace over the second half of their runs (:func:`steady_pace`, from step
+    ``steps // 2``): the population's milliseconds per member-step (its members share one
+    loop: the median member's pace over ``members``), the finished solo runs' mean
+    milliseconds per step, and their ratio, the per-core speed-up of the loop alone."""
+    from_step = steps // 2
+    pop = [p for p in (steady_pace(d, from_step) for d in run_dirs(population))
+           if p is not None]
+    solo = [p for p in (steady_pace(local / r["run"], from_step) for r in runs)
+            if p is not None]
+    pop_ms = float(pd.Series(pop).median()) / members if pop else None
+    solo_ms = sum(solo) / len(solo) if solo else None
+    return {"from_step": from_step, "population_ms_per_member_step": _round(pop_ms),
+            "solo_ms_per_step": _round(solo_ms),
+            "population_over_solo": (round(solo_ms / pop_ms, 3)
+                                     if pop_ms and solo_ms else None)}
+
+
+def _round(x: float | None) -> float | None:
+    return None if x is None else round(x, 3)
+
+
 def stop(proc: subprocess.Popen) -> None:
     """Stop the solo side: its whole process group (joblib's worker included)."""
     if proc.poll() is not None:
@@ -204,6 +245,7 @@ def measure(args: argparse.Namespace, argv: list[str]) -> dict[str, Any]:
         "solo_runs": runs, "solo_steps_per_s": round(solo_pace, 2),
         "waited_for_first_solo_run": waited, "solo_side_ended_early_exit": solo_ended_early,
         "population_over_solo_per_core": round(pop_pace / solo_pace, 3),
+        "steady": steady(out / "population", out / "local", runs, args.members, args.steps),
         **agreement(out / "population", out / "local", runs),
     }
 
@@ -238,6 +280,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
               f"before the population did and idled: queue more than {args.solo_runs} seeds "
               "with --solo-runs, or see solo.log in --out")
     print(f"population / solo per core: {record['population_over_solo_per_core']:.3f}")
+    st = record["steady"]
+    if st["population_over_solo"] is not None:
+        print(f"from step {st['from_step']} on (start, compiles and evaluations left out): "
+              f"population {st['population_ms_per_member_step']:.2f} ms per member-step, "
+              f"solo {st['solo_ms_per_step']:.2f} ms per step, "
+              f"population / solo {st['population_over_solo']:.3f}")
     print("same episodes as the solo run of its seed: "
           + (", ".join(f"seed {s}: {v if v == 'same' else f'parts at step {v}'}"
                        for s, v in record["same_as_solo"].items()) or "no seed on both sides"))

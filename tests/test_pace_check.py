@@ -4,6 +4,7 @@ networks; behaviour only, the times are never asserted)."""
 from __future__ import annotations
 
 import json
+import statistics
 import subprocess
 from pathlib import Path
 
@@ -17,7 +18,7 @@ TINY = ("device=cpu train.checkpoint_interval=0 env.max_episode_steps=40 env.num
         "algo.actor_hidden=[32,32,32] algo.critic_state_hidden=[32] "
         "algo.critic_action_hidden=[32] algo.critic_joint_hidden=[32] algo.batch_size=32 "
         "algo.learning_starts=64 algo.buffer_size=1000 algo.compile=false "
-        "train.final_eval_episodes=4")
+        "train.final_eval_episodes=4 train.log_interval=20")
 
 
 def test_a_pace_check_times_both_sides_and_stops_the_solo_one(tmp_path) -> None:
@@ -57,6 +58,19 @@ def test_a_pace_check_times_both_sides_and_stops_the_solo_one(tmp_path) -> None:
     for side in ("population", "solo"):
         assert learned["mean"][side]["steps"] == pytest.approx(
             sum(v[side]["steps"] for v in learned["per_seed"].values()) / len(learned["per_seed"]))
+    # each side's pace over the second half of its runs, from the runs' own clocks
+    st = record["steady"]
+    assert st["from_step"] == 100
+    members = [pace.steady_pace(d, 100) for d in pace.run_dirs(out / "population")]
+    assert len(members) == 2
+    assert st["population_ms_per_member_step"] == pytest.approx(
+        statistics.median(members) / 2, abs=2e-3)
+    solos = [pace.steady_pace(out / "local" / r["run"], 100) for r in runs]
+    assert st["solo_ms_per_step"] == pytest.approx(sum(solos) / len(solos), abs=2e-3)
+    for r, ms in zip(runs, solos, strict=True):  # a half of a run is part of its time
+        assert 0 < ms * 100 / 1e3 <= r["wall_s"]
+    assert st["population_over_solo"] == pytest.approx(
+        st["solo_ms_per_step"] / st["population_ms_per_member_step"], rel=1e-2)
     # no solo run is left training once the check has returned
     left = subprocess.run(["pgrep", "-f", f"hydra.sweep.dir={out}/local"],
                           capture_output=True, text=True).stdout
@@ -73,3 +87,18 @@ def test_a_pace_check_times_both_sides_and_stops_the_solo_one(tmp_path) -> None:
                 row.overrides and f"seed={row.seed}" in row.overrides
     with pytest.raises(SystemExit, match="already there"):
         pace.main(argv)  # never trains over an earlier check's runs
+
+
+def test_the_steady_pace_is_the_slope_of_a_runs_clock_from_a_step_on(tmp_path: Path) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    pace = load_benchmark("pace_check")
+    w = SummaryWriter(str(tmp_path))
+    # a slow start (compile), then 4 ms per step from step 100 on
+    for step, t in ((50, 10.0), (100, 12.0), (150, 12.2), (200, 12.4)):
+        w.add_scalar("time/time_elapsed", t, step)
+    w.close()
+    assert pace.steady_pace(tmp_path, 100) == pytest.approx(4.0)
+    assert pace.steady_pace(tmp_path, 60) == pytest.approx(4.0)  # from the first point after
+    assert pace.steady_pace(tmp_path, 0) == pytest.approx(1e3 * 2.4 / 150)
+    assert pace.steady_pace(tmp_path, 151) is None  # one point: no pace
