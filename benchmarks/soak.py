@@ -520,13 +520,18 @@ def _reference(args: argparse.Namespace, root: Path) -> tuple[Path, float, float
     return run_dir, started, total - started
 
 
+def _resume_point(run_dir: Path) -> tuple[Path | None, int]:
+    """The run's last checkpoint (None before its first) and its step (0 without one)."""
+    last = latest_checkpoint(run_dir) if (run_dir / CHECKPOINT_DIR).is_dir() else None
+    return last, checkpoint_step(last) if last is not None else 0
+
+
 def _kill_once(args: argparse.Namespace, rng: random.Random, run_dir: Path, log_path: Path,
                startup_s: float, train_s: float) -> dict[str, Any] | None:
     """Start (or resume) the run and kill it; None when it ended before the kill."""
-    last = latest_checkpoint(run_dir) if (run_dir / CHECKPOINT_DIR).is_dir() else None
+    last, resumed_from = _resume_point(run_dir)
     if last is None and run_dir.exists():
         shutil.rmtree(run_dir)  # killed before its first checkpoint: nothing to resume
-    resumed_from = checkpoint_step(last) if last is not None else 0
     if resumed_from >= args.steps:
         return None  # killed after its last checkpoint: the run is complete
     remaining = train_s * (1 - resumed_from / args.steps)
@@ -624,10 +629,10 @@ def run_kill_resume(args: argparse.Namespace) -> dict[str, Any]:
                 break  # the run ended first (the machine was faster than the reference)
             kills.append({"kill": len(kills) + 1, **kill})
         last_log = root / "final.log"
-        last = latest_checkpoint(run_dir) if (run_dir / CHECKPOINT_DIR).is_dir() else None
+        last, last_step = _resume_point(run_dir)
         # A kill that landed after the final checkpoint (in the run's shutdown) left a
         # complete run: a resume would only say "nothing left to train".
-        final_resume = last is None or checkpoint_step(last) < args.steps
+        final_resume = last_step < args.steps
         if final_resume:
             proc = _spawn(_train_cmd(args, run_dir, resume=last is not None), last_log)
             proc.wait()
